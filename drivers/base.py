@@ -1,0 +1,137 @@
+"""The driver interface: what the loop may ask of any joint hardware.
+
+Lifecycle (after ros2_control): ``closed --open()--> opened`` (states are
+readable, no torque) ``--enable()--> enabled`` (torque allowed)
+``--disable()--> opened --close()--> closed``.  ``disable`` and ``close`` are
+safe to call twice and from any state, so a safe stop can always call them.
+
+A backend implements the underscored hooks only; this base class owns the
+lifecycle, the clamping of commands to the drives' torque limits and the
+latched fault, the way python-can's ``BusABC`` owns ``recv``'s time-out.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from rtctl.errors import DriverError
+from rtctl.robot import Robot
+
+
+class Measurement:
+    """One timestamped reading of all joints, filled in place by :meth:`Driver.read`.
+
+    ``stamp[0]`` is the time of the reading in seconds (simulated time for
+    plants, the monotonic clock for hardware).  ``q``/``dq`` are what the
+    encoders and drives report (rad, rad/s); ``q_true``/``dq_true`` are the
+    plant's exact state where a simulation knows it, NaN otherwise.
+    """
+
+    __slots__ = ("stamp", "q", "dq", "q_true", "dq_true")
+
+    def __init__(self, n_joints: int):
+        self.stamp = np.zeros(1)
+        self.q = np.zeros(n_joints)
+        self.dq = np.zeros(n_joints)
+        self.q_true = np.full(n_joints, np.nan)
+        self.dq_true = np.full(n_joints, np.nan)
+
+
+class Driver(ABC):
+    """Joint hardware for ``robot``, read and commanded once per ``period`` seconds.
+
+    Subclasses set ``Options`` to the dataclass of their config keys.
+    """
+
+    Options: type
+
+    def __init__(self, robot: Robot, period: float, options):
+        self.robot = robot
+        self.period = period
+        self.options = options
+        self.n_joints = robot.n_joints
+        self.torque_limit = robot.torque_limits()
+        self.command = np.zeros(self.n_joints)   # last command after clamping, Nm
+        self.applied = np.zeros(self.n_joints)   # torque acting from now to the next tick, Nm
+        self.state = "closed"
+        self._fault: str | None = None
+
+    # -- lifecycle -----------------------------------------------------
+    def open(self) -> None:
+        if self.state != "closed":
+            raise DriverError(f"{type(self).__name__}.open(): driver is already {self.state}")
+        self._open()
+        self.state = "opened"
+
+    def enable(self) -> None:
+        if self.state != "opened":
+            raise DriverError(f"{type(self).__name__}.enable(): driver is {self.state}, must be opened")
+        if self._fault is not None:
+            raise DriverError(f"{type(self).__name__}.enable(): driver is in fault: {self._fault}")
+        self._enable()
+        self.state = "enabled"
+
+    def disable(self) -> None:
+        """Torque off.  Safe from any state; never raises for a driver already off."""
+        if self.state == "enabled":
+            self.command[:] = 0.0
+            self._disable()
+            self.state = "opened"
+
+    def close(self) -> None:
+        self.disable()
+        if self.state == "opened":
+            self._close()
+            self.state = "closed"
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    # -- cyclic path -----------------------------------------------------
+    def read(self, out: Measurement) -> None:
+        """Fill ``out`` with the newest measurement of every joint."""
+        self._read(out)
+
+    def write(self, tau: np.ndarray) -> None:
+        """Command joint torques (Nm); each is clamped to its drive's limit,
+        as the drive itself would.  Ignored unless enabled."""
+        if self.state != "enabled":
+            return
+        np.clip(tau, -self.torque_limit, self.torque_limit, out=self.command)
+        self._write(self.command)
+
+    @property
+    def fault(self) -> str | None:
+        """The latched fault reason, or None.  Only a new driver clears it."""
+        return self._fault
+
+    def _latch_fault(self, reason: str) -> None:
+        if self._fault is None:
+            self._fault = reason
+
+    # -- backend hooks -----------------------------------------------------
+    @abstractmethod
+    def _open(self) -> None: ...
+
+    def _enable(self) -> None:
+        pass
+
+    def _disable(self) -> None:
+        self._write(self.command)
+
+    def _close(self) -> None:
+        pass
+
+    @abstractmethod
+    def _read(self, out: Measurement) -> None: ...
+
+    @abstractmethod
+    def _write(self, tau: np.ndarray) -> None:
+        """Send the clamped command; set ``self.applied`` to the torque that
+        will act from now until the next tick."""
