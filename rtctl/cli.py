@@ -1,0 +1,101 @@
+"""``rtctl``: run, check and benchmark joint-control runs.
+
+Every error rtctl expects (bad config, bad file, unavailable backend, a
+fault during the run) ends as one line on stderr and a non-zero exit code:
+2 for a bad invocation or config, 1 for a run that stopped on a fault.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from rtctl.errors import RtctlError
+
+_STARTED = time.perf_counter()
+
+
+def _add_config_args(p: argparse.ArgumentParser, optional: bool) -> None:
+    if optional:
+        p.add_argument("config", nargs="?", help="run file (default: config/default.yaml)")
+    else:
+        p.add_argument("config", help="run file")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set controller.eta=0.5 (repeatable)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rtctl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a config (default: the paper's experiment on the simulated arm)")
+    _add_config_args(run, optional=True)
+    run.add_argument("--duration", type=float, metavar="S", help="run length in seconds")
+    run.add_argument("--realtime", action="store_true", help="keep real-time deadlines on the monotonic clock")
+    run.add_argument("--telemetry", metavar="PATH.csv", help="write one CSV row per tick")
+    run.add_argument("--summary-json", metavar="PATH", help="write the run's figures as JSON")
+
+    check = sub.add_parser("check", help="validate a config without running it")
+    _add_config_args(check, optional=False)
+
+    bench = sub.add_parser("bench", help="measure controller, plant, tick and run speed")
+    bench.add_argument("--json", metavar="PATH", help="write the figures as JSON")
+    bench.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
+    return parser
+
+
+def _load(args):
+    from rtctl.config import default_config_path, load_run
+    path = args.config or default_config_path()
+    return path, load_run(path, args.overrides)
+
+
+def cmd_run(args) -> int:
+    from rtctl import runner
+    from rtctl.results import format_report, write_json
+    path, cfg = _load(args)
+    cfg = runner.with_overrides(cfg, args.duration, args.realtime, args.telemetry)
+    print(f"rtctl run {path}", flush=True)
+    summary = runner.execute(runner.build(cfg), started=_STARTED)
+    print(format_report(summary))
+    if args.summary_json:
+        write_json(args.summary_json, summary)
+    if summary["faults"]:
+        f = summary["faults"][0]
+        print(f"rtctl: stopped on fault: {f['reason']} at tick {f['tick']}: {f['detail']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_check(args) -> int:
+    from rtctl import runner
+    path, cfg = _load(args)
+    parts = runner.build(cfg)
+    print(f"{path}: ok ({cfg.robot.name}, {parts.cfg.robot.n_joints} joints, {cfg.driver.name} backend, "
+          f"{cfg.controller.name} controller, {cfg.trajectory.name} trajectory, "
+          f"{parts.n_ticks} ticks of {cfg.loop.period * 1e3:g} ms)")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from rtctl import bench
+    return bench.main(args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"run": cmd_run, "check": cmd_check, "bench": cmd_bench}[args.command](args)
+    except RtctlError as exc:
+        print(f"rtctl: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"rtctl: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rtctl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
