@@ -24,6 +24,7 @@ import yaml
 from rtctl.errors import ConfigError
 from rtctl.robot import Robot
 from rtctl.schema import Choice, Selected, build, format_path, param
+from rtctl.telemetry import TelemetryConfig
 
 
 def _driver_options(name: str) -> type:
@@ -59,13 +60,6 @@ class WatchdogConfig:
     saturation_time: float = param(0.5, doc="a joint commanded at its torque limit this long raises the action",
                                    unit="s", gt=0)
     saturation_action: str = param("warn", doc="what long saturation does", choices=("warn", "fault"))
-
-
-@dataclass(frozen=True)
-class TelemetryConfig:
-    path: str = param("", doc="CSV file written one row per tick; empty for none")
-    chunk_rows: int = param(400, doc="rows per block handed to the writer thread", ge=1)
-    fsync: bool = param(False, doc="fsync after every block (slower, survives power loss)")
 
 
 @dataclass(frozen=True)
@@ -180,6 +174,12 @@ def parse_override(text: str) -> tuple[tuple, Any]:
 
 def _apply_override(tree: dict, text: str, src: _Source) -> None:
     path, value = parse_override(text)
+    if len(path) == 1 and path[0] in SECTIONS and isinstance(value, str):
+        # --set controller=config/controllers/pid.yaml swaps a whole section for a file's
+        included = Path(value)
+        tree[path[0]] = _read_yaml(included, path, src)
+        _resolve_files(tree[path[0]], path, included)
+        return
     node: Any = tree
     for depth, part in enumerate(path[:-1]):
         here = format_path(path[:depth + 1])

@@ -27,18 +27,15 @@ from numba import njit
 from drivers.base import Driver, Measurement
 from rtctl.controllers.base import Controller
 from rtctl.stats import TrackingStats
-from rtctl.telemetry import TelemetryWriter
+from rtctl.telemetry import JOINT_FIELDS, TelemetryWriter
 from rtctl.trajectory import REF_WIDTH, Trajectory
 from rtctl.watchdogs import Fault, Watchdogs
 
-# Per-joint quantities in a telemetry row, in this order (see telemetry_columns).
-ROW_QUANTITIES = ("q{}_ref", "q{}_meas", "dq{}_meas", "q{}_true", "dq{}_true", "tau{}_cmd", "tau{}")
-
 
 def column_index(columns: list[str], n_joints: int) -> np.ndarray:
-    """(len(ROW_QUANTITIES), n_joints) column numbers of each quantity in ``columns``."""
+    """(len(JOINT_FIELDS), n_joints) column numbers of each per-joint quantity in ``columns``."""
     where = {name: i for i, name in enumerate(columns)}
-    return np.array([[where[q.format(j + 1)] for j in range(n_joints)] for q in ROW_QUANTITIES],
+    return np.array([[where[q.format(j + 1)] for j in range(n_joints)] for q in JOINT_FIELDS],
                     dtype=np.int64)
 
 

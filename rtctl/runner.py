@@ -19,9 +19,9 @@ from rtctl.clock import RealtimeClock, SimulatedClock
 from rtctl.config import RunConfig
 from rtctl.controllers import controller_class
 from rtctl.controllers.base import Controller
-from rtctl.loop import ROW_QUANTITIES, Loop
+from rtctl.loop import Loop
 from rtctl.stats import TrackingStats
-from rtctl.telemetry import TelemetryWriter
+from rtctl.telemetry import TelemetryWriter, columns_for
 from rtctl.trajectory import Trajectory, build_trajectory
 from rtctl.watchdogs import Watchdogs
 
@@ -60,10 +60,6 @@ def build(cfg: RunConfig) -> Parts:
     return Parts(cfg, driver, controller, trajectory, n_ticks)
 
 
-def telemetry_columns(n_joints: int) -> list[str]:
-    return ["t"] + [q.format(j + 1) for j in range(n_joints) for q in ROW_QUANTITIES]
-
-
 def execute(parts: Parts, started: float | None = None) -> dict:
     """Run the built parts; return the run summary (see README, --summary-json)."""
     started = time.perf_counter() if started is None else started
@@ -75,7 +71,7 @@ def execute(parts: Parts, started: float | None = None) -> dict:
     controller.warmup()
     telemetry = None
     if cfg.telemetry.path:
-        telemetry = TelemetryWriter(cfg.telemetry.path, telemetry_columns(driver.n_joints),
+        telemetry = TelemetryWriter(cfg.telemetry.path, columns_for(driver.n_joints),
                                     chunk_rows=cfg.telemetry.chunk_rows, fsync=cfg.telemetry.fsync)
     try:
         loop = Loop(driver, controller, parts.trajectory, watchdogs, clock, stats, telemetry)

@@ -1,0 +1,173 @@
+"""``rtctl bench``: how fast each part of a tick is, measured, not asserted.
+
+Figures (microseconds unless named otherwise; median and 99th percentile):
+  controller_step_us   one controller step for all joints, called from Python
+  plant_step_us        one plant step (read + write) per simulated backend
+  tick_us              one whole loop tick with the pymunk plant
+  sim_speed_x          simulated seconds per wall second of the default run, per backend
+  numba_vs_numpy_x     the Numba DNBS step's speed over the plain-numpy reference's
+  startup_s            process start to the first tick, cold (empty Numba cache) and warm
+Targets (issue 2): controller step for two joints <= 5 us, tick with pymunk
+<= 100 us, the default run >= 25x real time with pymunk and >= 200x with the
+analytic plant.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from drivers import driver_class
+from drivers.base import Measurement
+from rtctl import runner
+from rtctl.config import default_config_path, load_run
+from rtctl.controllers import controller_class
+from rtctl.results import write_json
+from rtctl.schema import Selected
+from rtctl.trajectory import REF_WIDTH
+
+TARGETS = {"controller_step_us": 5.0, "tick_us": 100.0, "sim_speed_x": {"pymunk": 25.0, "analytic": 200.0}}
+
+
+def _percentiles(samples_ns) -> dict:
+    us = np.asarray(samples_ns, dtype=float) / 1e3
+    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99))}
+
+
+def _time_calls(fn, n: int) -> dict:
+    clock = time.perf_counter_ns
+    samples = np.empty(n)
+    for i in range(n):
+        t0 = clock()
+        fn()
+        samples[i] = clock() - t0
+    return _percentiles(samples)
+
+
+def bench_controller(cfg, n: int) -> dict:
+    ctl = controller_class(cfg.controller.name)(cfg.robot, cfg.controller.params, cfg.loop.period)
+    ctl.warmup()
+    rng = np.random.default_rng(0)
+    q, dq = rng.normal(0, 0.3, cfg.robot.n_joints), rng.normal(0, 0.3, cfg.robot.n_joints)
+    ref, tau = rng.normal(0, 0.3, (cfg.robot.n_joints, REF_WIDTH)), np.zeros(cfg.robot.n_joints)
+    return _time_calls(lambda: ctl.step(q, dq, ref, tau), n)
+
+
+def bench_plant(cfg, backend: str, n: int) -> dict:
+    plant = driver_class(backend)(cfg.robot, cfg.loop.period, driver_class(backend).Options())
+    meas, tau = Measurement(cfg.robot.n_joints), np.full(cfg.robot.n_joints, 1.0)
+    with plant:
+        plant.enable()
+        for _ in range(10):
+            plant.read(meas)
+            plant.write(tau)
+        return _time_calls(lambda: (plant.read(meas), plant.write(tau)), n)
+
+
+def bench_tick(cfg, n: int) -> dict:
+    """Whole ticks of the default run on the pymunk plant, timed one by one."""
+    from rtctl.clock import SimulatedClock
+    from rtctl.loop import Loop
+    from rtctl.stats import TrackingStats
+    from rtctl.watchdogs import Watchdogs
+    cfg = replace(cfg, driver=Selected("pymunk", driver_class("pymunk").Options()))
+    parts = runner.build(cfg)
+    parts.controller.warmup()
+    drv = parts.driver
+    loop = Loop(drv, parts.controller, parts.trajectory, Watchdogs(cfg.watchdogs, drv.torque_limit, cfg.loop.period),
+                SimulatedClock(cfg.loop.period), TrackingStats(drv.torque_limit, cfg.loop.period, n))
+    loop.warmup()
+    clock = time.perf_counter_ns
+    samples = np.empty(n)
+    with drv:
+        drv.enable()
+        for k in range(n):
+            t0 = clock()
+            loop._tick(k)
+            samples[k] = clock() - t0
+    return _percentiles(samples)
+
+
+def bench_run_speed(cfg, backend: str) -> float:
+    cfg = replace(cfg, driver=Selected(backend, driver_class(backend).Options()))
+    return runner.execute(runner.build(cfg))["sim_speed_x"]
+
+
+def bench_numpy_ratio(cfg, n: int) -> float | None:
+    """Speed of the Numba DNBS over the numpy reference of the test suite (None outside the repository)."""
+    path = Path(__file__).resolve().parents[1] / "tests" / "dnbs_reference.py"
+    if not path.is_file() or cfg.controller.name != "dnbs":
+        return None
+    spec = importlib.util.spec_from_file_location("dnbs_reference", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    ctl = controller_class("dnbs")(cfg.robot, cfg.controller.params, cfg.loop.period)
+    ctl.warmup()
+    reference = module.ReferenceDNBS.from_controller(ctl)
+    rng = np.random.default_rng(1)
+    nj = cfg.robot.n_joints
+    q, dq, ref, tau = rng.normal(0, 0.3, nj), rng.normal(0, 0.3, nj), rng.normal(0, 0.3, (nj, REF_WIDTH)), np.zeros(nj)
+    numba_us = _time_calls(lambda: ctl.step(q, dq, ref, tau), n)["median"]
+    numpy_us = _time_calls(lambda: reference.step(q, dq, ref), max(200, n // 20))["median"]
+    return numpy_us / numba_us
+
+
+def bench_startup() -> dict:
+    """Seconds from process start to the first tick, with an empty Numba cache and then a filled one."""
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for label in ("cold", "warm"):
+            summary = Path(cache) / f"{label}.json"
+            cmd = [sys.executable, "-m", "rtctl.cli", "run", str(default_config_path()),
+                   "--duration", "0.01", "--summary-json", str(summary)]
+            subprocess.run(cmd, env=env, check=True, capture_output=True)
+            out[label] = json.loads(summary.read_text())["startup_s"]
+    return out
+
+
+def main(args) -> int:
+    cfg = load_run(default_config_path())
+    n = 2000 if args.quick else 20000
+    figures = {
+        "controller": cfg.controller.name,
+        "n_joints": cfg.robot.n_joints,
+        "controller_step_us": bench_controller(cfg, n),
+        "plant_step_us": {b: bench_plant(cfg, b, n // 4) for b in ("pymunk", "analytic")},
+        "tick_us": bench_tick(cfg, n // 4),
+        "sim_speed_x": {b: bench_run_speed(cfg, b) for b in ("pymunk", "analytic")},
+        "numba_vs_numpy_x": bench_numpy_ratio(cfg, n),
+        "startup_s": bench_startup(),
+        "targets": TARGETS,
+    }
+    print(format_bench(figures))
+    if args.json:
+        write_json(args.json, figures)
+    return 0
+
+
+def format_bench(f: dict) -> str:
+    def pct(d):
+        return f"median {d['median']:8.2f} us   p99 {d['p99']:8.2f} us"
+    lines = [f"controller step ({f['controller']}, {f['n_joints']} joints)  {pct(f['controller_step_us'])}"
+             f"   target <= {TARGETS['controller_step_us']:g} us"]
+    for b, d in f["plant_step_us"].items():
+        lines.append(f"plant step ({b}){'':<{22 - len(b)}}{pct(d)}")
+    lines.append(f"whole tick (pymunk)          {pct(f['tick_us'])}   target <= {TARGETS['tick_us']:g} us")
+    for b, x in f["sim_speed_x"].items():
+        lines.append(f"default run ({b}){'':<{21 - len(b)}}{x:8.1f}x real time   target >= "
+                     f"{TARGETS['sim_speed_x'][b]:g}x")
+    ratio = f["numba_vs_numpy_x"]
+    lines.append(f"Numba / numpy reference      {ratio:8.1f}x faster" if ratio else
+                 "Numba / numpy reference      (numpy reference not found: run from the repository)")
+    s = f["startup_s"]
+    lines.append(f"start-up to first tick       cold {s['cold']:.2f} s   warm {s['warm']:.2f} s")
+    return "\n".join(lines)

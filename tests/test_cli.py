@@ -1,0 +1,114 @@
+"""End-to-end runs of the ``rtctl`` command line, as a user types it."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config"
+
+
+def rtctl(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, "-m", "rtctl.cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=600)
+
+
+def assert_one_line_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("rtctl: error: ")
+    for fragment in fragments:
+        assert fragment in lines[0]
+
+
+def test_check_accepts_the_default_config():
+    result = rtctl("check", "config/default.yaml")
+    assert result.returncode == 0, result.stderr
+    assert "ok" in result.stdout
+
+
+def test_run_prints_the_table_beside_the_papers_and_writes_the_summary(tmp_path):
+    summary_path = tmp_path / "summary.json"
+    result = rtctl("run", "--duration", "0.5", "--summary-json", str(summary_path))
+    assert result.returncode == 0, result.stderr
+    assert "Table 1" in result.stdout and "4.1611e-05" in result.stdout
+    summary = json.loads(summary_path.read_text())
+    assert summary["ticks"] == 200
+    assert summary["period_s"] == 0.0025
+    assert summary["faults"] == []
+    assert len(summary["joints"]) == 2
+    for joint in summary["joints"]:
+        assert set(joint) >= {"rms", "ms", "max_abs_err", "max_abs_tau", "sat_fraction"}
+        assert joint["ms"] == pytest.approx(joint["rms"] ** 2)
+
+
+def test_run_writes_one_telemetry_row_per_tick_with_the_documented_columns(tmp_path):
+    path = tmp_path / "tel.csv"
+    result = rtctl("run", "--duration", "0.25", "--telemetry", str(path), "--set", "driver.backend=analytic")
+    assert result.returncode == 0, result.stderr
+    with path.open() as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    for i in (1, 2):
+        for name in ("q{}_ref", "q{}_meas", "dq{}_meas", "q{}_true", "dq{}_true", "tau{}_cmd", "tau{}"):
+            assert name.format(i) in header
+    assert header[0] == "t"
+    assert len(body) == 100
+    assert float(body[1][0]) == pytest.approx(0.0025)
+
+
+def test_run_on_a_three_link_arm(tmp_path):
+    summary_path = tmp_path / "s.json"
+    result = rtctl("run", "config/three_link.yaml", "--duration", "0.25", "--summary-json", str(summary_path))
+    assert result.returncode == 0, result.stderr
+    assert len(json.loads(summary_path.read_text())["joints"]) == 3
+
+
+def test_missing_config_file_is_one_line_and_exit_2(tmp_path):
+    assert_one_line_error(rtctl("run", str(tmp_path / "absent.yaml")), "absent.yaml", "not found")
+
+
+def test_invalid_yaml_is_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("loop: {period: [\n")
+    assert_one_line_error(rtctl("check", str(bad)), "bad.yaml", "invalid YAML")
+
+
+def test_set_of_a_key_that_does_not_exist_is_one_line_and_exit_2():
+    assert_one_line_error(rtctl("run", "--set", "controller.no_such_key=1"), "controller.no_such_key", "unknown key")
+
+
+def test_negative_mass_is_one_line_and_exit_2():
+    assert_one_line_error(rtctl("check", "config/default.yaml", "--set", "robot.links.0.mass=-2"),
+                          "robot.links[0].mass", "must be > 0")
+
+
+def table_section(tmp_path: Path, csv_text: str) -> Path:
+    (tmp_path / "table.csv").write_text(csv_text)
+    section = tmp_path / "table.yaml"
+    section.write_text("type: table\nfile: table.csv\n")
+    return section
+
+
+def test_table_with_bad_columns_is_one_line_and_exit_2(tmp_path):
+    section = table_section(tmp_path, "t,q1,qq2\n0,0,0\n1,0.1,0.2\n")
+    assert_one_line_error(rtctl("check", "config/default.yaml", "--set", f"trajectory={section}"), "table.csv")
+
+
+def test_table_with_time_going_backwards_is_one_line_and_exit_2(tmp_path):
+    section = table_section(tmp_path, "t,q1,q2\n0,0,0\n1,0.1,0.2\n0.5,0.2,0.3\n")
+    assert_one_line_error(rtctl("check", "config/default.yaml", "--set", f"trajectory={section}"),
+                          "table.csv", "line 4")
+
+
+def test_non_positive_duration_is_one_line_and_exit_2():
+    assert_one_line_error(rtctl("run", "--duration", "0"), "--duration")
