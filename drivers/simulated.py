@@ -1,0 +1,173 @@
+"""Simulated plants: what a real arm's drives and encoders would report.
+
+:class:`SimulatedPlant` emulates the sensor and drive side of any physics
+engine; a backend (:mod:`drivers.pymunk_plant`, :mod:`drivers.analytic_plant`)
+supplies only the physics through three hooks::
+
+    _reset_physics(q0, dq0)     start at angles q0 (rad), velocities dq0 (rad/s)
+    _advance(tau, dt)           integrate dt seconds with torques tau (Nm) held
+    _true_state(q_out, dq_out)  copy the exact joint state into the arrays
+
+Timing.  Tick k is at t_k = k * period.  ``read()`` first advances the
+physics by one period with ``self.applied`` held constant, then measures, so
+row k of a run's telemetry is the measurement at t_k together with the torque
+applied during [t_k, t_{k+1}).  The first read after ``open()`` measures the
+initial state without advancing.
+
+Emulated hardware, per joint:
+- encoder: counts = floor(q * cpr / 2 pi + noise), noise ~ N(0, sigma) counts,
+  reported angle = counts * 2 pi / cpr;
+- velocity: backward difference of the reported angle over one period, the
+  numerical differentiation the paper uses (0 at the first read);
+- drive: the base class clamps commands to the torque limit; the command
+  written at tick k acts from tick k + d (actuation delay, d ticks); no torque
+  acts unless the driver is enabled, so a disabled arm falls under gravity.
+
+The cyclic path (``read``/``write``) allocates no arrays: every buffer is
+made in ``__init__`` and the arithmetic runs in a Numba kernel.
+"""
+from __future__ import annotations
+
+import math
+from abc import abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from drivers.base import Driver, Measurement
+from rtctl.errors import ConfigError, DriverError
+from rtctl.robot import Robot
+from rtctl.schema import param
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """Config keys shared by every simulated plant (``driver.*``)."""
+
+    substeps: int = param(doc="physics steps per control period", ge=1)
+    encoder_noise_counts: float = param(0.0, doc="standard deviation of the encoder noise", unit="counts", ge=0)
+    actuation_delay_ticks: int = param(0, doc="ticks between writing a command and its taking effect", ge=0)
+    seed: int = param(0, doc="seed of the encoder-noise generator")
+    initial_q: tuple[float, ...] = param((), doc="initial joint angles; empty means all zero", unit="rad")
+    initial_dq: tuple[float, ...] = param((), doc="initial joint velocities; empty means all zero", unit="rad/s")
+    quantize: bool = param(True, doc="round encoder readings down to whole counts")
+
+
+@njit(cache=True)
+def _encode(q_true, noise, noise_std, cpr, quantize, period, first, q_prev, q_out, dq_out):
+    """Encoder reading (rad) and its backward-difference velocity (rad/s).
+
+    ``noise`` holds standard normal draws (ignored when noise_std is 0);
+    ``q_prev`` is the previous reading and is updated in place.
+    """
+    for i in range(q_true.shape[0]):
+        counts = q_true[i] * cpr[i] / TWO_PI
+        if noise_std > 0.0:
+            counts += noise_std * noise[i]
+        if quantize:
+            counts = math.floor(counts)
+        q_out[i] = counts * TWO_PI / cpr[i]
+        dq_out[i] = 0.0 if first else (q_out[i] - q_prev[i]) / period
+        q_prev[i] = q_out[i]
+
+
+class SimulatedPlant(Driver):
+    """Drive and encoder emulation around a physics backend (see module doc).
+
+    ``period`` is the control period (s).  Raises :class:`ConfigError` when
+    ``initial_q`` or ``initial_dq`` has neither 0 nor ``robot.n_joints`` entries.
+    """
+
+    Options = PlantOptions
+
+    def __init__(self, robot: Robot, period: float, options: PlantOptions):
+        super().__init__(robot, period, options)
+        n = self.n_joints
+        self.q0 = _initial_vector(options.initial_q, n, "driver.initial_q")
+        self.dq0 = _initial_vector(options.initial_dq, n, "driver.initial_dq")
+        self.fv = robot.viscous()
+        self.fc = robot.coulomb()
+        self._cpr = robot.encoder_counts().astype(float)
+        self._noise = np.zeros(n)
+        self._q_prev = np.zeros(n)
+        # the last d commands, oldest at _delay_head; plain list so that
+        # picking a row costs no view object
+        self._delay = [np.zeros(n) for _ in range(options.actuation_delay_ticks)]
+        self._delay_head = 0
+        self._rng = np.random.default_rng(options.seed)
+        self._tick = 0
+
+    # -- lifecycle hooks -------------------------------------------------
+    def _open(self) -> None:
+        """Start over: initial state, tick 0, torque off, noise re-seeded."""
+        self._reset_physics(self.q0.copy(), self.dq0.copy())
+        self._rng = np.random.default_rng(self.options.seed)
+        self._tick = 0
+        self._torque_off()
+
+    def _enable(self) -> None:
+        self._torque_off()
+
+    def _disable(self) -> None:
+        # safe torque off acts at once, whatever is still in the delay line
+        self._torque_off()
+
+    def _torque_off(self) -> None:
+        self.applied[:] = 0.0
+        for row in self._delay:
+            row[:] = 0.0
+        self._delay_head = 0
+
+    # -- cyclic path -----------------------------------------------------
+    def _read(self, out: Measurement) -> None:
+        if self.state == "closed":
+            raise DriverError(f"{type(self).__name__}.read(): driver is closed, open it first")
+        first = self._tick == 0
+        if not first:
+            self._advance(self.applied, self.period)
+        self._true_state(out.q_true, out.dq_true)
+        noise_std = self.options.encoder_noise_counts
+        if noise_std > 0.0:
+            self._rng.standard_normal(out=self._noise)
+        _encode(out.q_true, self._noise, noise_std, self._cpr, self.options.quantize,
+                self.period, first, self._q_prev, out.q, out.dq)
+        out.stamp[0] = self._tick * self.period
+        self._tick += 1
+
+    def _write(self, tau: np.ndarray) -> None:
+        """Put the clamped command into the delay line; ``applied`` becomes
+        the command of ``actuation_delay_ticks`` writes ago (zero before)."""
+        if not self._delay:
+            np.copyto(self.applied, tau)
+            return
+        oldest = self._delay[self._delay_head]
+        np.copyto(self.applied, oldest)
+        np.copyto(oldest, tau)
+        self._delay_head = (self._delay_head + 1) % len(self._delay)
+
+    # -- physics hooks -----------------------------------------------------
+    @abstractmethod
+    def _reset_physics(self, q0: np.ndarray, dq0: np.ndarray) -> None:
+        """Put the arm at angles q0 (rad) moving at dq0 (rad/s), at rest in
+        friction where a joint's velocity is zero and the torque allows."""
+
+    @abstractmethod
+    def _advance(self, tau: np.ndarray, dt: float) -> None:
+        """Integrate dt seconds with joint torques tau (Nm) held constant."""
+
+    @abstractmethod
+    def _true_state(self, q_out: np.ndarray, dq_out: np.ndarray) -> None:
+        """Copy the exact joint angles (rad) and velocities (rad/s) into the arrays."""
+
+
+def _initial_vector(values: tuple[float, ...], n: int, key: str) -> np.ndarray:
+    """``values`` as an array of n entries; empty means zeros."""
+    if len(values) == 0:
+        return np.zeros(n)
+    if len(values) != n:
+        raise ConfigError(f"{key}: has {len(values)} entries, the robot has {n} joints "
+                          f"(give {n} values or none for all zero)")
+    return np.array(values, dtype=float)
