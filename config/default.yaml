@@ -5,7 +5,6 @@ name: paper_experiment
 robot: robots/arm_a.yaml
 driver:
   backend: pymunk
-  substeps: 10
 controller: controllers/dnbs.yaml
 trajectory: trajectories/paper.yaml
 loop:

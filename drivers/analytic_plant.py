@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from drivers.simulated import PlantOptions, SimulatedPlant
-from rtctl.dynamics import bias_torque, mass_matrix
+from rtctl.dynamics import WORK_ROWS as DYN_ROWS, rigid_body_terms
 from rtctl.robot import Robot
 from rtctl.schema import param
 
@@ -32,9 +32,9 @@ STUCK = 0
 MAX_EVENTS_PER_STEP = 8   # mode switches located within one substep, then the rest is taken as is
 BISECTIONS = 32           # locates a switch to 2^-32 of a substep (well below 1 ns)
 
-# rows of the work array
-QT, DQT, Q1, DQ1, BIAS, DDQ, LAM, SUM_Q, SUM_DQ = range(9)
-WORK_ROWS = 9
+# rows of the work array; rows DYN onwards are rigid_body_terms' scratch
+QT, DQT, Q1, DQ1, BIAS, DDQ, LAM, SUM_Q, SUM_DQ, DYN = range(10)
+WORK_ROWS = DYN + DYN_ROWS
 
 
 @dataclass(frozen=True)
@@ -82,8 +82,7 @@ def _accel(q, dq, tau, mode, body, g, fv, fc, w, M, A):
     b = w[BIAS]
     ddq = w[DDQ]
     lam = w[LAM]
-    mass_matrix(q, body, M)
-    bias_torque(q, dq, body, g, b)
+    rigid_body_terms(q, dq, body, g, M, b, w[DYN:])
     for i in range(n):
         b[i] = tau[i] - b[i] - fv[i] * dq[i]
     for i in range(n):
@@ -233,6 +232,14 @@ def _advance_kernel(state, mode, tau, dt, substeps, body, g, friction, work):
             left *= 1.0 - hi
 
 
+@njit(cache=True)
+def _copy_state(state, q_out, dq_out):
+    """One kernel call instead of two numpy copies (the tick is counted in microseconds)."""
+    for i in range(state.shape[1]):
+        q_out[i] = state[0, i]
+        dq_out[i] = state[1, i]
+
+
 class AnalyticPlant(SimulatedPlant):
     """The exact rigid-body model with stick-slip friction (see module doc)."""
 
@@ -264,5 +271,10 @@ class AnalyticPlant(SimulatedPlant):
                         self.gravity, self._friction, self._work)
 
     def _true_state(self, q_out: np.ndarray, dq_out: np.ndarray) -> None:
-        np.copyto(q_out, self._q)
-        np.copyto(dq_out, self._dq)
+        _copy_state(self._state, q_out, dq_out)
+
+    def _warmup_physics(self) -> None:
+        state, mode, work = self._state.copy(), self._mode.copy(), self._work.copy()
+        _advance_kernel(state, mode, np.zeros(self.n_joints), self.period, self.options.substeps,
+                        self.body, self.gravity, self._friction, work)
+        _copy_state(state, state[0], state[1])

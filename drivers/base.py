@@ -14,9 +14,20 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 
 import numpy as np
+from numba import njit
 
 from rtctl.errors import DriverError
 from rtctl.robot import Robot
+
+
+@njit(cache=True)
+def _clamp(tau, limit, out):
+    """out = tau clamped to [-limit, limit]; a NaN command becomes 0 (no torque)."""
+    for i in range(tau.shape[0]):
+        t = tau[i]
+        if not (t == t):
+            t = 0.0
+        out[i] = min(max(t, -limit[i]), limit[i])
 
 
 class Measurement:
@@ -56,6 +67,7 @@ class Driver(ABC):
         self.applied = np.zeros(self.n_joints)   # torque acting from now to the next tick, Nm
         self.state = "closed"
         self._fault: str | None = None
+        _clamp(self.command, self.torque_limit, self.command)  # compile before any tick
 
     # -- lifecycle -----------------------------------------------------
     def open(self) -> None:
@@ -100,10 +112,10 @@ class Driver(ABC):
 
     def write(self, tau: np.ndarray) -> None:
         """Command joint torques (Nm); each is clamped to its drive's limit,
-        as the drive itself would.  Ignored unless enabled."""
+        as the drive itself would, and a NaN becomes zero.  Ignored unless enabled."""
         if self.state != "enabled":
             return
-        np.clip(tau, -self.torque_limit, self.torque_limit, out=self.command)
+        _clamp(tau, self.torque_limit, self.command)
         self._write(self.command)
 
     @property

@@ -107,6 +107,14 @@ class SimulatedPlant(Driver):
         self._rng = np.random.default_rng(self.options.seed)
         self._tick = 0
         self._torque_off()
+        self._compile()
+
+    def _compile(self) -> None:
+        """Run every kernel of the cyclic path once now, so none compiles inside the loop."""
+        self._warmup_physics()
+        scratch = Measurement(self.n_joints)
+        _encode(scratch.q, self._noise, 0.0, self._cpr, self.options.quantize, self.period, True,
+                scratch.dq, scratch.q, scratch.dq)
 
     def _enable(self) -> None:
         self._torque_off()
@@ -161,6 +169,9 @@ class SimulatedPlant(Driver):
     @abstractmethod
     def _true_state(self, q_out: np.ndarray, dq_out: np.ndarray) -> None:
         """Copy the exact joint angles (rad) and velocities (rad/s) into the arrays."""
+
+    def _warmup_physics(self) -> None:
+        """Compile the physics' kernels, if any, on scratch data (the state must not change)."""
 
 
 def _initial_vector(values: tuple[float, ...], n: int, key: str) -> np.ndarray:

@@ -21,62 +21,63 @@ import numpy as np
 from numba import njit
 
 LENGTH, COM, MASS, INERTIA = 0, 1, 2, 3
+COS, SIN, OMEGA, JX, JY, WORK_ROWS = 0, 1, 2, 3, 4, 5
+
+
+def work_array(n_joints: int) -> np.ndarray:
+    """Scratch space for :func:`rigid_body_terms`, made once per user."""
+    return np.zeros((WORK_ROWS, n_joints))
 
 
 @njit(cache=True)
-def _theta(q, j):
-    s = 0.0
-    for m in range(j + 1):
-        s += q[m]
-    return s
+def rigid_body_terms(q, dq, body, g, M, h, work):
+    """Fill M (n, n) with M(q) and h (n,) with C(q, dq) dq + g(q).
 
-
-@njit(cache=True)
-def _jv(q, body, i, k):
-    """d(centre of mass of link i)/dq_k as (x, y); zero for k > i."""
-    if k > i:
-        return 0.0, 0.0
-    x = 0.0
-    y = 0.0
-    for j in range(k, i):
-        th = _theta(q, j)
-        x += body[j, LENGTH] * math.cos(th)
-        y += body[j, LENGTH] * math.sin(th)
-    th = _theta(q, i)
-    x += body[i, COM] * math.cos(th)
-    y += body[i, COM] * math.sin(th)
-    return x, y
-
-
-@njit(cache=True)
-def mass_matrix(q, body, M):
-    """Fill M (n, n) with the joint-space inertia matrix at q."""
+    Each link's absolute angle th_j, its cos and sin and its absolute rate
+    w_j are computed once into ``work`` (see :func:`work_array`); then, link
+    by link, Jv_i's columns are accumulated from the centre of mass back to
+    the base, so the whole evaluation is O(n^2) trigonometry-free products.
+    """
     n = q.shape[0]
-    for a in range(n):
-        for b in range(a, n):
-            s = 0.0
-            for i in range(b, n):  # links moved by both joints a and b
-                xa, ya = _jv(q, body, i, a)
-                xb, yb = _jv(q, body, i, b)
-                s += body[i, MASS] * (xa * xb + ya * yb) + body[i, INERTIA]
-            M[a, b] = s
-            M[b, a] = s
-
-
-@njit(cache=True)
-def _centripetal(q, dq, body, i):
-    """Acceleration of link i's centre of mass when ddq = 0, as (x, y)."""
-    x = 0.0
-    y = 0.0
+    th = 0.0
     w = 0.0
-    for j in range(i + 1):
+    for j in range(n):
+        th += q[j]
         w += dq[j]
-        th = _theta(q, j)
-        r = body[j, COM] if j == i else body[j, LENGTH]
-        # d2/dt2 of r u(th) with th'' = 0 is -r th'^2 u(th)
-        x -= r * w * w * math.sin(th)
-        y += r * w * w * math.cos(th)
-    return x, y
+        work[COS, j] = math.cos(th)
+        work[SIN, j] = math.sin(th)
+        work[OMEGA, j] = w
+    for a in range(n):
+        h[a] = 0.0
+        for b in range(n):
+            M[a, b] = 0.0
+    for i in range(n):
+        # acceleration of link i's centre of mass when ddq = 0: -r w^2 u(th) per segment
+        ax = 0.0
+        ay = 0.0
+        for j in range(i + 1):
+            r = body[j, COM] if j == i else body[j, LENGTH]
+            w2 = work[OMEGA, j] * work[OMEGA, j]
+            ax -= r * w2 * work[SIN, j]
+            ay += r * w2 * work[COS, j]
+        # Jv_i[:, k] = sum_{k <= j < i} l_j u'(th_j) + lc_i u'(th_i), u' = (cos, sin)
+        jx = body[i, COM] * work[COS, i]
+        jy = body[i, COM] * work[SIN, i]
+        for k in range(i, -1, -1):
+            if k < i:
+                jx += body[k, LENGTH] * work[COS, k]
+                jy += body[k, LENGTH] * work[SIN, k]
+            work[JX, k] = jx
+            work[JY, k] = jy
+        m = body[i, MASS]
+        for a in range(i + 1):
+            for b in range(a, i + 1):
+                M[a, b] += m * (work[JX, a] * work[JX, b] + work[JY, a] * work[JY, b]) + body[i, INERTIA]
+            # centripetal/Coriolis part m Jv^T a_c, and gravity m g dy/dq
+            h[a] += m * (work[JX, a] * ax + work[JY, a] * ay) + m * g * work[JY, a]
+    for a in range(n):
+        for b in range(a):
+            M[a, b] = M[b, a]
 
 
 @njit(cache=True)
@@ -84,29 +85,25 @@ def gravity_torque(q, body, g, out):
     """Fill out (n,) with g(q): the torque that holds the arm still at q."""
     n = q.shape[0]
     for k in range(n):
-        s = 0.0
-        for i in range(k, n):
-            _, y = _jv(q, body, i, k)
-            s += body[i, MASS] * g * y
-        out[k] = s
-
-
-@njit(cache=True)
-def bias_torque(q, dq, body, g, out):
-    """Fill out (n,) with C(q, dq) dq + g(q)."""
-    n = q.shape[0]
-    gravity_torque(q, body, g, out)
+        out[k] = 0.0
+    th = 0.0
     for i in range(n):
-        ax, ay = _centripetal(q, dq, body, i)
-        for k in range(i + 1):
-            x, y = _jv(q, body, i, k)
-            out[k] += body[i, MASS] * (x * ax + y * ay)
+        th += q[i]
+        # a rise of link i's centre of mass with q_k, for every k <= i
+        th_j = 0.0
+        for j in range(i + 1):
+            th_j += q[j]
+            r = body[i, COM] if j == i else body[j, LENGTH]
+            dy = body[i, MASS] * g * r * math.sin(th_j)
+            for k in range(j + 1):
+                out[k] += dy
 
 
 def kinetic_energy(q, dq, body) -> float:
     """0.5 dq^T M(q) dq, for energy checks in tests and tools."""
-    M = np.empty((q.shape[0], q.shape[0]))
-    mass_matrix(q, body, M)
+    n = q.shape[0]
+    M, h = np.empty((n, n)), np.empty(n)
+    rigid_body_terms(q, dq, body, 0.0, M, h, work_array(n))
     return 0.5 * float(dq @ M @ dq)
 
 

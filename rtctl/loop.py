@@ -5,8 +5,8 @@ Every tick k, in this order:
   2. read the measurement of all joints (the driver);
   3. evaluate the reference for tick k (the trajectory);
   4. compute the torque command (the controller);
-  5. run the watchdogs; on a fault the command becomes zero (STO) and the
-     drives are disabled in this same tick;
+  5. run the watchdogs; on a fault the drives are disabled in this same
+     tick (STO: torque off) and the command is not written;
   6. write the command (the driver clamps it to the drives' limits);
   7. copy the tick into the telemetry block and the running statistics.
 
@@ -118,8 +118,7 @@ class Loop:
         self.controller.step(meas.q, meas.dq, ref, tau_cmd)
         fault = self.watchdogs.check_tick(k, t, tau_cmd, self.controller, driver)
         if fault is not None:
-            tau_cmd[:] = 0.0           # STO: torque off in this same tick
-            driver.disable()
+            driver.disable()           # STO: torque off in this same tick
         else:
             driver.write(tau_cmd)
         self.stats.accumulate(k, ref, meas, tau_cmd, driver.applied)
@@ -132,5 +131,4 @@ class Loop:
 
     def _safe_stop(self, fault: Fault) -> None:
         self.fault = fault
-        self.tau_cmd[:] = 0.0
         self.driver.disable()

@@ -12,7 +12,7 @@ from rtctl.controllers.pd_gravity import Params as PDGParams
 from rtctl.controllers.pd_gravity import PDGravity
 from rtctl.controllers.pid import PID
 from rtctl.controllers.pid import Params as PIDParams
-from rtctl.dynamics import bias_torque, gravity_torque, mass_matrix
+from rtctl.dynamics import gravity_torque, rigid_body_terms, work_array
 from rtctl.errors import ConfigError
 from rtctl.robot import Link, Robot
 from rtctl.schema import build
@@ -108,8 +108,7 @@ def test_pd_gravity_holding_torque_gives_zero_acceleration():
     q, body = np.array([1.1, 0.4]), ARM_A.rigid_bodies()
     tau = step(c, q, [0.0, 0.0], reference(q=q))
     M, bias = np.zeros((2, 2)), np.zeros(2)
-    mass_matrix(q, body, M)
-    bias_torque(q, np.zeros(2), body, ARM_A.gravity, bias)
+    rigid_body_terms(q, np.zeros(2), body, ARM_A.gravity, M, bias, work_array(2))
     np.testing.assert_allclose(np.linalg.solve(M, tau - bias), 0.0, atol=1e-12)
 
 
@@ -117,8 +116,7 @@ def test_computed_torque_at_zero_error_is_inverse_dynamics():
     c = ComputedTorque(ARM_A, CTParams(kp=(1e4, 1e4), kv=(200.0, 200.0)), T)
     q, dq, ddq, body = np.array([0.3, 1.4]), np.array([-0.8, 2.1]), np.array([5.0, -3.0]), ARM_A.rigid_bodies()
     M, bias = np.zeros((2, 2)), np.zeros(2)
-    mass_matrix(q, body, M)
-    bias_torque(q, dq, body, ARM_A.gravity, bias)
+    rigid_body_terms(q, dq, body, ARM_A.gravity, M, bias, work_array(2))
     tau = step(c, q, dq, reference(q=q, dq=dq, ddq=ddq))
     np.testing.assert_allclose(tau, M @ ddq + bias, rtol=1e-13)
 
@@ -150,12 +148,17 @@ def test_controllers_declare_their_structure(name, decentralized, model_based):
 
 
 @pytest.mark.parametrize("path", sorted(PROFILES.glob("*.yaml")), ids=lambda p: p.name)
-def test_profile_builds_and_runs_on_arm_a(path):
+def test_profile_builds_and_runs_on_its_robot(path, three_link):
+    robot = three_link if path.stem.endswith("_three_link") else ARM_A
+    n = robot.n_joints
     tree = yaml.safe_load(path.read_text())
     cls = controller_class(tree.pop("type"))
-    c = cls(ARM_A, build(cls.Params, tree, ("controller",), lambda p: ""), T)
+    c = cls(robot, build(cls.Params, tree, ("controller",), lambda p: ""), T)
     c.warmup()
-    assert np.isfinite(step(c, [0.1, 0.2], [0.0, 0.0], reference(q=(0.1, 0.2)))).all()
+    q = np.linspace(0.1, 0.2, n)
+    ref = np.zeros((n, REF_WIDTH))
+    ref[:, REF_Q] = q
+    assert np.isfinite(step(c, q, np.zeros(n), ref)).all()
 
 
 def test_every_registered_controller_has_a_profile():

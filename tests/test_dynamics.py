@@ -11,7 +11,7 @@ import pytest
 
 from drivers.analytic_plant import AnalyticPlant
 from drivers.base import Measurement
-from rtctl.dynamics import bias_torque, gravity_torque, kinetic_energy, mass_matrix, potential_energy
+from rtctl.dynamics import gravity_torque, kinetic_energy, potential_energy, rigid_body_terms, work_array
 from tests.oracle import TwoLinkArm
 
 rng = np.random.default_rng(20110207)
@@ -22,8 +22,7 @@ def model_terms(robot, q, dq):
     """M, C dq + g and g from rtctl.dynamics."""
     body, n = robot.rigid_bodies(), robot.n_joints
     M, h, g = np.empty((n, n)), np.empty(n), np.empty(n)
-    mass_matrix(q, body, M)
-    bias_torque(q, dq, body, robot.gravity, h)
+    rigid_body_terms(q, dq, body, robot.gravity, M, h, work_array(n))
     gravity_torque(q, body, robot.gravity, g)
     return M, h, g
 

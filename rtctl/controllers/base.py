@@ -16,8 +16,19 @@ from abc import ABC, abstractmethod
 from typing import ClassVar
 
 import numpy as np
+from numba import njit
 
 from rtctl.robot import Robot
+from rtctl.trajectory import REF_WIDTH
+
+
+@njit(cache=True)
+def all_finite(a) -> bool:
+    """True if no entry of ``a`` is NaN or infinite; allocates nothing."""
+    for x in a.ravel():
+        if not np.isfinite(x):
+            return False
+    return True
 
 
 class Controller(ABC):
@@ -45,10 +56,10 @@ class Controller(ABC):
         """
 
     def warmup(self) -> None:
-        """Compile every kernel by running one step on zeros, then reset."""
+        """Compile every kernel by running one step on zeros and a health check, then reset."""
         n = self.n_joints
-        from rtctl.trajectory import REF_WIDTH
         self.step(np.zeros(n), np.zeros(n), np.zeros((n, REF_WIDTH)), np.zeros(n))
+        self.is_finite()
         self.reset()
 
     def state_dict(self) -> dict[str, np.ndarray]:

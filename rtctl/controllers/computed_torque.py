@@ -18,7 +18,7 @@ from numba import njit
 
 from rtctl.controllers.base import Controller
 from rtctl.controllers.pid import per_joint
-from rtctl.dynamics import bias_torque, mass_matrix
+from rtctl.dynamics import rigid_body_terms, work_array
 from rtctl.schema import param
 from rtctl.trajectory import REF_DDQ, REF_DQ, REF_Q
 
@@ -31,9 +31,8 @@ class Params:
 
 
 @njit(cache=True)
-def computed_torque_step(q, dq, ref, tau, kp, kv, body, g, fv, fc, M, acc):
-    mass_matrix(q, body, M)
-    bias_torque(q, dq, body, g, tau)             # tau <- C dq + g
+def computed_torque_step(q, dq, ref, tau, kp, kv, body, g, fv, fc, M, acc, work):
+    rigid_body_terms(q, dq, body, g, M, tau, work)   # M(q); tau <- C dq + g
     n = q.shape[0]
     for i in range(n):
         acc[i] = ref[i, REF_DDQ] + kv[i] * (ref[i, REF_DQ] - dq[i]) + kp[i] * (ref[i, REF_Q] - q[i])
@@ -63,10 +62,11 @@ class ComputedTorque(Controller):
         self.fc = robot.coulomb().astype(float) if on else np.zeros(n)
         self.M = np.zeros((n, n))
         self.acc = np.zeros(n)
+        self.work = work_array(n)
 
     def reset(self) -> None:
         """Memoryless: nothing to reset."""
 
     def step(self, q, dq, ref, tau) -> None:
         computed_torque_step(q, dq, ref, tau, self.kp, self.kv, self.body, self.robot.gravity,
-                             self.fv, self.fc, self.M, self.acc)
+                             self.fv, self.fc, self.M, self.acc, self.work)

@@ -139,10 +139,13 @@ def dnbs_step(q, dq, ref, tau, e2_sign, train_first, L1, W1, P1, E1, C1, Y1, Z1,
 
 
 @njit(cache=True)
-def _all_finite(a):
-    for x in a.ravel():
-        if not np.isfinite(x):
-            return False
+def _all_finite(W1, P1, W2, P2):
+    """True if no weight or covariance of any joint is NaN or infinite (one
+    kernel call, as the loop asks every tick)."""
+    for a in (W1.ravel(), P1.ravel(), W2.ravel(), P2.ravel()):
+        for x in a:
+            if not np.isfinite(x):
+                return False
     return True
 
 
@@ -268,4 +271,4 @@ class DNBS(Controller):
                 bank.P[i, :n, :n] = state[f"joint{i}.P{tag}"]
 
     def is_finite(self) -> bool:
-        return all(_all_finite(a) for a in (self.alpha.W, self.alpha.P, self.u.W, self.u.P))
+        return _all_finite(self.alpha.W, self.alpha.P, self.u.W, self.u.P)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from rtctl.controllers.base import Controller
+from rtctl.controllers.base import Controller, all_finite
 from rtctl.errors import ConfigError
 from rtctl.schema import param
 from rtctl.trajectory import REF_DQ, REF_Q
@@ -100,4 +100,4 @@ class PID(Controller):
         self.integral[:] = state["integral"]
 
     def is_finite(self) -> bool:
-        return bool(np.isfinite(self.integral).all())
+        return all_finite(self.integral)

@@ -1,0 +1,104 @@
+"""The loop: tick order, telemetry row semantics, safe stop on a fault, no compilation inside."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numba.core.registry import CPUDispatcher
+
+from rtctl import runner
+from rtctl.config import load_run
+from rtctl.loop import Loop
+from rtctl.telemetry import read_telemetry
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT = REPO / "config" / "default.yaml"
+
+
+def compiled_signatures() -> int:
+    """How many kernel specialisations Numba has compiled so far in rtctl and its drivers."""
+    total = 0
+    for name, module in list(sys.modules.items()):
+        if not (name.startswith("rtctl") or name.startswith("drivers")):
+            continue
+        for value in vars(module).values():
+            if isinstance(value, CPUDispatcher):
+                total += len(value.signatures)
+    return total
+
+
+@pytest.mark.parametrize("backend", ["analytic", "pymunk"])
+@pytest.mark.parametrize("controller", ["dnbs", "pid", "pd_gravity", "computed_torque"])
+def test_no_kernel_compiles_inside_the_loop(monkeypatch, tmp_path, backend, controller):
+    seen = {}
+    original = Loop.run
+
+    def instrumented(self, n_ticks):
+        seen["before"] = compiled_signatures()
+        result = original(self, n_ticks)
+        seen["after"] = compiled_signatures()
+        return result
+
+    monkeypatch.setattr(Loop, "run", instrumented)
+    cfg = load_run(DEFAULT, [f"driver.backend={backend}", "loop.duration=0.05",
+                             f"telemetry.path={tmp_path / 't.csv'}"]
+                   + ([] if controller == "dnbs" else [f"controller={REPO}/config/controllers/{controller}.yaml"]))
+    runner.execute(runner.build(cfg))
+    assert seen["after"] == seen["before"]
+
+
+def run(tmp_path, *overrides):
+    tel = tmp_path / "tel.csv"
+    cfg = load_run(DEFAULT, ["driver.backend=analytic", f"telemetry.path={tel}", *overrides])
+    summary = runner.execute(runner.build(cfg))
+    columns, rows = read_telemetry(tel)
+    return summary, {name: rows[:, i] for i, name in enumerate(columns)}
+
+
+def test_telemetry_row_holds_the_measurement_and_the_torque_applied_until_the_next_tick(tmp_path):
+    summary, tel = run(tmp_path, "loop.duration=0.1", "driver.actuation_delay_ticks=1")
+    assert summary["ticks"] == 40 and len(tel["t"]) == 40
+    np.testing.assert_allclose(tel["t"], np.arange(40) * 0.0025)
+    # with a one-tick delay the torque applied in row k is the command of row k - 1
+    np.testing.assert_array_equal(tel["tau1"][1:], np.clip(tel["tau1_cmd"][:-1], -150, 150))
+    assert tel["tau1"][0] == 0.0
+
+
+def test_a_nonfinite_weight_stops_the_run_with_torque_off_in_the_same_tick(tmp_path, monkeypatch):
+    from rtctl.controllers.dnbs import DNBS
+    original = DNBS.step
+
+    def poisoned(self, q, dq, ref, tau):
+        original(self, q, dq, ref, tau)
+        if self._ticks_seen == 21:     # warm-up's step, then ticks 0..20
+            self.u.W[0, 0] = np.nan    # a NaN appears in joint 1's weights at tick 20
+        self._ticks_seen += 1
+
+    monkeypatch.setattr(DNBS, "step", poisoned)
+    monkeypatch.setattr(DNBS, "_ticks_seen", 0, raising=False)
+    summary, tel = run(tmp_path, "loop.duration=0.5")
+    assert [f["reason"] for f in summary["faults"]] == ["nonfinite_state"]
+    assert summary["faults"][0]["tick"] == 20
+    assert summary["ticks"] == 21 and len(tel["t"]) == 21     # the faulted tick is recorded
+    assert tel["tau1"][-1] == 0.0 and tel["tau2"][-1] == 0.0   # torque off in that tick
+    assert tel["tau1"][-2] != 0.0
+
+
+def test_long_saturation_faults_when_configured_to(tmp_path):
+    summary, tel = run(tmp_path, "loop.duration=1.0", "watchdogs.saturation_action=fault",
+                       "watchdogs.saturation_time=0.05", "robot.links.1.torque_limit=0.5")
+    fault = summary["faults"][0]
+    assert fault["reason"] == "saturation" and fault["joint"] == 2
+    assert tel["tau2"][-1] == 0.0
+    assert np.all(np.abs(tel["tau2_cmd"][-20:]) >= 0.5)   # 20 ticks = 0.05 s at the limit, then the fault
+    assert np.abs(tel["tau2_cmd"][-21]) < 0.5
+
+
+def test_long_saturation_only_warns_by_default(tmp_path):
+    summary, _ = run(tmp_path, "loop.duration=0.5", "watchdogs.saturation_time=0.05",
+                     "robot.links.1.torque_limit=0.5")
+    assert summary["faults"] == []
+    assert summary["warnings"][0]["reason"] == "saturation"
+    assert summary["ticks"] == 200
