@@ -108,10 +108,11 @@ def bench_numpy_ratio(cfg, n: int) -> float | None:
         return None
     spec = importlib.util.spec_from_file_location("dnbs_reference", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module   # dataclasses look their module up there
     spec.loader.exec_module(module)
     ctl = controller_class("dnbs")(cfg.robot, cfg.controller.params, cfg.loop.period)
     ctl.warmup()
-    reference = module.ReferenceDNBS.from_controller(ctl)
+    reference = module.ReferenceDNBS(ctl)
     rng = np.random.default_rng(1)
     nj = cfg.robot.n_joints
     q, dq, ref, tau = rng.normal(0, 0.3, nj), rng.normal(0, 0.3, nj), rng.normal(0, 0.3, (nj, REF_WIDTH)), np.zeros(nj)

@@ -215,6 +215,13 @@ def load_run(path: str | os.PathLike, overrides: list[str] = ()) -> RunConfig:
     return build(RunConfig, tree, (), src.location)
 
 
+def load_robot(path: str | os.PathLike) -> Robot:
+    """Load and validate a robot file on its own (e.g. config/robots/arm_a.yaml)."""
+    src = _Source()
+    tree = _read_yaml(Path(path), ("robot",), src)
+    return build(Robot, tree, ("robot",), src.location)
+
+
 def default_config_path() -> Path:
     """``config/default.yaml`` in the working directory, else the installed copy."""
     local = Path("config/default.yaml")

@@ -43,13 +43,25 @@ def format_report(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _json_safe(value):
+    """NaN and infinities are not JSON: they become null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def write_json(path: str, data: dict) -> None:
-    """Write ``data`` as JSON atomically: the file is complete or absent, never half-written."""
+    """Write ``data`` as strict JSON (NaN as null) atomically: the file is complete
+    or absent, never half-written."""
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".rtctl-", suffix=".json")
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, allow_nan=True)
+            json.dump(_json_safe(data), f, indent=2, allow_nan=False)
             f.write("\n")
         os.replace(tmp, path)
     except BaseException:

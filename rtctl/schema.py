@@ -134,7 +134,7 @@ class _Builder:
     def scalar(self, tp: type, value: Any, path: Path, meta: dict) -> Any:
         if tp is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise self.fail(path, f"expected a number, got {_kind(value)}")
+                raise self.fail(path, f"expected a number, got {_kind(value)}{_float_hint(value)}")
             value = float(value)
             if not math.isfinite(value):
                 raise self.fail(path, f"must be finite, got {value}")
@@ -164,6 +164,17 @@ class _Builder:
             bound = meta.get(key)
             if bound is not None and not ok(value, bound):
                 raise self.fail(path, f"must be {word} {bound}{unit}, got {value!r}")
+
+
+def _float_hint(value: Any) -> str:
+    """YAML 1.1 reads 1e12 (no dot, no sign) as a string: say how to write it."""
+    if isinstance(value, str):
+        try:
+            number = float(value)
+        except ValueError:
+            return ""
+        return f" (YAML reads {value} as text: write {number:.1e})"
+    return ""
 
 
 def _kind(value: Any) -> str:

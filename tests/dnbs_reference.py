@@ -64,3 +64,27 @@ def joint_step(net1: Net, net2: Net, x1, x2, x1d, x1d_ahead, e2_sign=1.0, train_
         net1.train(z1, e1)
         net2.train(z2, e2)
     return u
+
+
+def nets_from_controller(c, i):
+    """Joint i's two networks of a rtctl DNBS controller ``c``, copied into this oracle."""
+    out = []
+    for bank, cfg in ((c.alpha, c.params.joints[i].alpha), (c.u, c.params.joints[i].u)):
+        n = bank.L[i]
+        out.append(Net(w=bank.W[i, :n].copy(), P=bank.P[i, :n, :n].copy(), exponents=bank.E[i, :n],
+                       scale=bank.C[i].copy(), q=cfg.q, r=cfg.r, eta=cfg.eta, error_gain=cfg.error_gain))
+    return out
+
+
+class ReferenceDNBS:
+    """Every joint of a DNBS controller, stepped by this oracle (for comparisons and the benchmark)."""
+
+    def __init__(self, c):
+        self.nets = [nets_from_controller(c, i) for i in range(c.n_joints)]
+        self.e2_sign = 1.0 if c.params.e2_sign == "consistent" else -1.0
+        self.train_first = c.params.train_first
+
+    def step(self, q, dq, ref):
+        """Torques (N,) for measurements q, dq and reference rows ref (columns of rtctl.trajectory)."""
+        return np.array([joint_step(n1, n2, q[i], dq[i], ref[i, 0], ref[i, 3], self.e2_sign, self.train_first)
+                         for i, (n1, n2) in enumerate(self.nets)])

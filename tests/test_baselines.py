@@ -14,14 +14,13 @@ from rtctl.controllers.pid import PID
 from rtctl.controllers.pid import Params as PIDParams
 from rtctl.dynamics import gravity_torque, rigid_body_terms, work_array
 from rtctl.errors import ConfigError
-from rtctl.robot import Link, Robot
+from tests.conftest import _arm_a
 from rtctl.schema import build
 from rtctl.trajectory import REF_DDQ, REF_DQ, REF_Q, REF_WIDTH
 
 PROFILES = Path(__file__).resolve().parent.parent / "config" / "controllers"
 T = 0.0025
-ARM_A = Robot("arm_a", (Link(0.45, 0.091, 23.902, 1.266, 150.0, 1024000, 2.288, 7.17),
-                        Link(0.45, 0.048, 3.880, 0.093, 15.0, 655300, 0.175, 1.734)))
+ARM_A = _arm_a()
 
 
 def reference(q=(0.0, 0.0), dq=(0.0, 0.0), ddq=(0.0, 0.0)):

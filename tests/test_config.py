@@ -171,3 +171,9 @@ def test_a_run_file_that_is_not_a_mapping_is_refused(tmp_path):
 @pytest.mark.parametrize("path", sorted(p for p in CONFIG.glob("*.yaml")), ids=lambda p: p.name)
 def test_every_shipped_run_file_is_valid(path):
     load_run(path)
+
+
+def test_a_number_yaml_reads_as_text_gets_a_hint_on_how_to_write_it(tmp_path):
+    msg = error_of(write_run(tmp_path, "loop:\n  duration: 2e1\n"))
+    assert "loop.duration: expected a number, got str '2e1'" in msg
+    assert "write 2.0e+01" in msg

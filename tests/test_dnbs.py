@@ -45,12 +45,7 @@ def profile(name):
 
 def oracle_nets(c, i):
     """Joint i's networks of controller c, copied into the numpy oracle."""
-    out = []
-    for bank, cfg in ((c.alpha, c.params.joints[i].alpha), (c.u, c.params.joints[i].u)):
-        n = bank.L[i]
-        out.append(ref_impl.Net(w=bank.W[i, :n].copy(), P=bank.P[i, :n, :n].copy(), exponents=bank.E[i, :n],
-                                scale=bank.C[i].copy(), q=cfg.q, r=cfg.r, eta=cfg.eta, error_gain=cfg.error_gain))
-    return out
+    return ref_impl.nets_from_controller(c, i)
 
 
 def random_inputs(rng, n):
