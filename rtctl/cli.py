@@ -38,6 +38,13 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check", help="validate a config without running it")
     _add_config_args(check, optional=False)
 
+    compare = sub.add_parser("compare", help="run every controller on the same plant and trajectory")
+    _add_config_args(compare, optional=True)
+    compare.add_argument("--controller", dest="profiles", action="append", metavar="FILE",
+                         help="a controller profile to include (repeatable; default: one per type)")
+    compare.add_argument("--duration", type=float, metavar="S", help="run length in seconds")
+    compare.add_argument("--summary-json", metavar="PATH", help="write every run's figures as JSON")
+
     bench = sub.add_parser("bench", help="measure controller, plant, tick and run speed")
     bench.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
@@ -77,6 +84,21 @@ def cmd_check(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from pathlib import Path
+
+    from rtctl.compare import compare, format_comparison
+    from rtctl.config import default_config_path
+    from rtctl.results import write_json
+    path = Path(args.config or default_config_path())
+    profiles = [Path(p) for p in args.profiles] if args.profiles else None
+    rows = compare(path, args.overrides, profiles, args.duration)
+    print(format_comparison(rows))
+    if args.summary_json:
+        write_json(args.summary_json, {"runs": rows})
+    return 0
+
+
 def cmd_bench(args) -> int:
     from rtctl import bench
     return bench.main(args)
@@ -85,7 +107,8 @@ def cmd_bench(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "check": cmd_check, "bench": cmd_bench}[args.command](args)
+        commands = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "bench": cmd_bench}
+        return commands[args.command](args)
     except RtctlError as exc:
         print(f"rtctl: error: {exc}", file=sys.stderr)
         return 2

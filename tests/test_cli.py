@@ -112,3 +112,32 @@ def test_table_with_time_going_backwards_is_one_line_and_exit_2(tmp_path):
 
 def test_non_positive_duration_is_one_line_and_exit_2():
     assert_one_line_error(rtctl("run", "--duration", "0"), "--duration")
+
+
+def test_realtime_run_keeps_to_the_wall_clock(tmp_path):
+    summary_path = tmp_path / "s.json"
+    result = rtctl("run", "--realtime", "--duration", "0.5", "--set", "driver.backend=analytic",
+                   "--set", "watchdogs.max_consecutive_overruns=100000", "--set", "watchdogs.overrun_threshold=100000",
+                   "--summary-json", str(summary_path))
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(summary_path.read_text())
+    assert summary["clock"] == "realtime"
+    assert summary["wall_s"] >= 0.45          # it waited for its deadlines (sleeping can only add time)
+    assert summary["ticks"] + summary["overruns"] >= 200 - 1
+
+
+def test_compare_runs_every_controller_on_the_same_plant(tmp_path):
+    out = tmp_path / "cmp.json"
+    result = rtctl("compare", "--duration", "0.5", "--set", "driver.backend=analytic", "--summary-json", str(out))
+    assert result.returncode == 0, result.stderr
+    runs = json.loads(out.read_text())["runs"]
+    assert [Path(r["profile"]).stem for r in runs] == ["dnbs", "pid", "pd_gravity", "computed_torque"]
+    assert {r["driver"] for r in runs} == {"analytic"} and {r["ticks"] for r in runs} == {200}
+    for name in ("dnbs", "pid", "pd_gravity", "computed_torque"):
+        assert name in result.stdout
+
+
+def test_compare_skips_a_profile_that_does_not_fit_the_robot_and_says_why(tmp_path):
+    result = rtctl("compare", "config/three_link.yaml", "--duration", "0.25", "--set", "driver.backend=analytic")
+    assert result.returncode == 0, result.stderr
+    assert "pd_gravity" in result.stdout and "skipped: controller.kp: 2 values given, the robot has 3 joints" in result.stdout
