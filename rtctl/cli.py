@@ -34,6 +34,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--realtime", action="store_true", help="keep real-time deadlines on the monotonic clock")
     run.add_argument("--telemetry", metavar="PATH.csv", help="write one CSV row per tick")
     run.add_argument("--summary-json", metavar="PATH", help="write the run's figures as JSON")
+    run.add_argument("--load-weights", metavar="PATH.npz", help="start the controller from saved weights (warm start)")
+    run.add_argument("--save-weights", metavar="PATH.npz", help="save the controller's weights at the end of the run")
 
     check = sub.add_parser("check", help="validate a config without running it")
     _add_config_args(check, optional=False)
@@ -63,7 +65,8 @@ def cmd_run(args) -> int:
     path, cfg = _load(args)
     cfg = runner.with_overrides(cfg, args.duration, args.realtime, args.telemetry)
     print(f"rtctl run {path}", flush=True)
-    summary = runner.execute(runner.build(cfg), started=_STARTED)
+    summary = runner.execute(runner.build(cfg), started=_STARTED, load_weights=args.load_weights,
+                             save_weights=args.save_weights)
     print(format_report(summary))
     if args.summary_json:
         write_json(args.summary_json, summary)

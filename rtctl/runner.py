@@ -15,6 +15,7 @@ import numpy as np
 
 from drivers import driver_class
 from drivers.base import Driver
+from rtctl import weights
 from rtctl.clock import RealtimeClock, SimulatedClock
 from rtctl.config import RunConfig
 from rtctl.controllers import controller_class
@@ -60,8 +61,13 @@ def build(cfg: RunConfig) -> Parts:
     return Parts(cfg, driver, controller, trajectory, n_ticks)
 
 
-def execute(parts: Parts, started: float | None = None) -> dict:
-    """Run the built parts; return the run summary (see README, --summary-json)."""
+def execute(parts: Parts, started: float | None = None, load_weights: str | None = None,
+            save_weights: str | None = None) -> dict:
+    """Run the built parts; return the run summary (see README, --summary-json).
+
+    ``load_weights`` starts the controller from a saved memory (a warm start);
+    ``save_weights`` stores its memory at the end of the run.
+    """
     started = time.perf_counter() if started is None else started
     cfg, driver, controller = parts.cfg, parts.driver, parts.controller
     period = cfg.loop.period
@@ -69,6 +75,8 @@ def execute(parts: Parts, started: float | None = None) -> dict:
     stats = TrackingStats(driver.torque_limit, period, parts.n_ticks)
     watchdogs = Watchdogs(cfg.watchdogs, driver.torque_limit, period)
     controller.warmup()
+    if load_weights:
+        weights.load_weights(load_weights, controller)
     telemetry = None
     if cfg.telemetry.path:
         telemetry = TelemetryWriter(cfg.telemetry.path, columns_for(driver.n_joints),
@@ -83,6 +91,8 @@ def execute(parts: Parts, started: float | None = None) -> dict:
         driver.close()
         if telemetry is not None:
             telemetry.close()
+    if save_weights:
+        weights.save_weights(save_weights, controller)
     wall = time.perf_counter() - result.first_tick_at
     simulated = result.ticks * period
     return {
@@ -100,4 +110,5 @@ def execute(parts: Parts, started: float | None = None) -> dict:
         "controller": cfg.controller.name,
         "trajectory": cfg.trajectory.name,
         "clock": cfg.loop.clock,
+        "warm_start": bool(load_weights),
     }

@@ -141,3 +141,11 @@ def test_compare_skips_a_profile_that_does_not_fit_the_robot_and_says_why(tmp_pa
     result = rtctl("compare", "config/three_link.yaml", "--duration", "0.25", "--set", "driver.backend=analytic")
     assert result.returncode == 0, result.stderr
     assert "pd_gravity" in result.stdout and "skipped: controller.kp: 2 values given, the robot has 3 joints" in result.stdout
+
+
+def test_load_weights_of_the_wrong_controller_is_one_line_and_exit_2(tmp_path):
+    weights = tmp_path / "w.npz"
+    assert rtctl("run", "--duration", "0.1", "--set", "driver.backend=analytic", "--save-weights",
+                 str(weights)).returncode == 0
+    assert_one_line_error(rtctl("run", "--duration", "0.1", "--set", f"controller={CONFIG}/controllers/pid.yaml",
+                                "--load-weights", str(weights)), "w.npz", "weights of a dnbs controller")
