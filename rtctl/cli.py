@@ -47,6 +47,15 @@ def _parser() -> argparse.ArgumentParser:
     compare.add_argument("--duration", type=float, metavar="S", help="run length in seconds")
     compare.add_argument("--summary-json", metavar="PATH", help="write every run's figures as JSON")
 
+    tune = sub.add_parser("tune", help="search a controller's parameters on the simulated plant")
+    _add_config_args(tune, optional=True)
+    tune.add_argument("--space", required=True, metavar="FILE", help="search space (see config/tuning/)")
+    tune.add_argument("--out", required=True, metavar="PATH.yaml", help="where to write the best profile")
+    tune.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
+    tune.add_argument("--budget", type=int, help="candidates to evaluate (default: the space's)")
+    tune.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    tune.add_argument("--json", metavar="PATH", help="write every candidate and its figures as JSON")
+
     bench = sub.add_parser("bench", help="measure controller, plant, tick and run speed")
     bench.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
@@ -102,6 +111,25 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_tune(args) -> int:
+    from pathlib import Path
+
+    from rtctl.config import default_config_path
+    from rtctl.results import write_json
+    from rtctl.tune import search, write_profile
+    path = Path(args.config or default_config_path())
+    if args.jobs < 1 or (args.budget is not None and args.budget < 1):
+        raise RtctlError("--jobs and --budget must be at least 1")
+    result = search(path, Path(args.space), args.overrides, args.seed, args.jobs, args.budget)
+    write_profile(result, Path(args.out), "rtctl " + " ".join(sys.argv[1:]))
+    best = result["best"]
+    print(f"best score {best['score']:.3f}: " + " ".join(f"{k}={v:.6g}" for k, v in best["values"].items()))
+    print(f"wrote {args.out}")
+    if args.json:
+        write_json(args.json, result)
+    return 0
+
+
 def cmd_bench(args) -> int:
     from rtctl import bench
     return bench.main(args)
@@ -110,7 +138,8 @@ def cmd_bench(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        commands = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "bench": cmd_bench}
+        commands = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "tune": cmd_tune,
+                    "bench": cmd_bench}
         return commands[args.command](args)
     except RtctlError as exc:
         print(f"rtctl: error: {exc}", file=sys.stderr)

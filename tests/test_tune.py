@@ -1,0 +1,71 @@
+"""rtctl tune: a seeded search that is reproducible and writes a profile that loads."""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+
+from rtctl.config import load_run
+from rtctl.errors import ConfigError
+from rtctl.tune import load_space, search, write_profile
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT = REPO / "config" / "default.yaml"
+
+SPACE = f"""\
+controller: {REPO}/config/controllers/pid.yaml
+duration: 0.5
+budget: 5
+scenarios:
+  paper: []
+  payload: [robot.payload=1.0]
+parameters:
+  kp.0: {{low: 1.0e+4, high: 1.0e+5, log: true}}
+  kd.1: {{low: 1.0, high: 20.0}}
+"""
+
+
+@pytest.fixture
+def space(tmp_path):
+    path = tmp_path / "space.yaml"
+    path.write_text(SPACE)
+    return path
+
+
+def test_the_same_seed_gives_the_same_search_with_one_or_two_workers(space):
+    a = search(DEFAULT, space, [], seed=3, jobs=1, progress=io.StringIO())
+    b = search(DEFAULT, space, [], seed=3, jobs=2, progress=io.StringIO())
+    assert [t["values"] for t in a["tried"]] == [t["values"] for t in b["tried"]]
+    assert [t["score"] for t in a["tried"]] == [t["score"] for t in b["tried"]]
+
+
+def test_the_first_candidate_is_the_base_profile(space):
+    result = search(DEFAULT, space, [], seed=0, jobs=1, progress=io.StringIO())
+    assert result["tried"][0]["values"] == {"kp.0": 40000.0, "kd.1": 10.0}
+
+
+def test_the_best_profile_is_written_and_loads_as_a_controller(space, tmp_path):
+    progress = io.StringIO()
+    result = search(DEFAULT, space, [], seed=1, jobs=1, progress=progress)
+    out = tmp_path / "pid_tuned.yaml"
+    write_profile(result, out, "rtctl tune test")
+    cfg = load_run(DEFAULT, [f"controller={out}"])
+    assert cfg.controller.params.kp[0] == result["best"]["values"]["kp.0"]
+    assert cfg.controller.params.kd[1] == result["best"]["values"]["kd.1"]
+    assert out.read_text().startswith("# Tuned by: rtctl tune test")
+    assert progress.getvalue().count("\n") == 5     # one progress line per candidate
+
+
+def test_a_log_range_must_be_positive(tmp_path):
+    path = tmp_path / "space.yaml"
+    path.write_text(SPACE.replace("low: 1.0e+4, high: 1.0e+5, log: true", "low: 0.0, high: 1.0e+5, log: true"))
+    with pytest.raises(ConfigError, match="parameters.kp.0: need low < high, and 0 < low"):
+        load_space(path)
+
+
+def test_a_space_without_scenarios_is_refused(tmp_path):
+    path = tmp_path / "space.yaml"
+    path.write_text(SPACE.split("scenarios:")[0] + "parameters:\n  kp.0: {low: 1.0, high: 2.0}\n")
+    with pytest.raises(ConfigError, match="scenarios: expected a non-empty mapping"):
+        load_space(path)
