@@ -77,13 +77,12 @@ def bench_tick(cfg, n: int) -> dict:
     from rtctl.clock import SimulatedClock
     from rtctl.loop import Loop
     from rtctl.stats import TrackingStats
-    from rtctl.watchdogs import Watchdogs
     cfg = replace(cfg, driver=Selected("pymunk", driver_class("pymunk").Options()))
     parts = runner.build(cfg)
     parts.controller.warmup()
     drv = parts.driver
-    loop = Loop(drv, parts.controller, parts.trajectory, Watchdogs(cfg.watchdogs, drv.torque_limit, cfg.loop.period),
-                SimulatedClock(cfg.loop.period), TrackingStats(drv.torque_limit, cfg.loop.period, n))
+    loop = Loop(drv, parts.controller, parts.trajectory, parts.watchdogs, SimulatedClock(cfg.loop.period),
+                TrackingStats(drv.torque_limit, cfg.loop.period, n))
     loop.warmup()
     clock = time.perf_counter_ns
     samples = np.empty(n)

@@ -1,8 +1,10 @@
 """The loop's two clocks: one interface, simulated or real time.
 
-``wait(k)`` returns when tick k may start and says how many whole periods
-were missed on the way (0 when on time).  Tick k's deadline is
-``start + (k + 1) T``: absolute, so lateness never accumulates as drift.
+``wait(k)`` returns the index of the tick to run now: k when on time, or a
+later one when whole periods have already passed (they are skipped, never
+run in a burst to catch up).  Tick k is scheduled at ``start + k T`` and its
+deadline is ``start + (k + 1) T``: absolute, so lateness never accumulates as
+drift.  After ``wait``, ``latency`` is how late (s) the returned tick started.
 """
 from __future__ import annotations
 
@@ -16,15 +18,16 @@ class SimulatedClock:
 
     def __init__(self, period: float):
         self.period = period
+        self.latency = 0.0
 
     def start(self) -> None:
         pass
 
     def wait(self, k: int) -> int:
-        return 0
+        return k
 
     def now(self) -> float:
-        return 0.0
+        return time.perf_counter()
 
     def late(self, k: int) -> bool:
         return False
@@ -34,31 +37,40 @@ class RealtimeClock:
     """Absolute deadlines on the monotonic clock.
 
     CPython's ``time.sleep`` takes a relative duration, so the remaining time
-    is computed from the absolute deadline on every wait; lateness of one
-    tick therefore never shifts the next one.
+    is computed from the absolute deadline on every wait.  With a spin margin
+    the clock sleeps until that long before the tick's start and busy-waits
+    the rest, which trades CPU time for a smaller, steadier wake-up latency.
     """
 
     realtime = True
 
-    def __init__(self, period: float, monotonic=time.monotonic, sleep=time.sleep):
+    def __init__(self, period: float, spin_margin: float = 0.0, monotonic=time.monotonic, sleep=time.sleep):
         self.period = period
+        self.spin_margin = spin_margin
         self._monotonic = monotonic
         self._sleep = sleep
         self.t0 = 0.0
+        self.latency = 0.0
 
     def start(self) -> None:
         self.t0 = self._monotonic()
 
     def now(self) -> float:
-        return self._monotonic() - self.t0
+        return self._monotonic()
 
     def wait(self, k: int) -> int:
-        """Sleep until tick k's start; return how many periods it is already past."""
-        remaining = self.t0 + k * self.period - self._monotonic()
-        if remaining > 0:
-            self._sleep(remaining)
-            return 0
-        return int(-remaining // self.period)
+        """Sleep until tick k's start; if it is already a whole period past, skip ahead."""
+        start = self.t0 + k * self.period
+        remaining = start - self._monotonic()
+        if remaining > self.spin_margin:
+            self._sleep(remaining - self.spin_margin)
+        if self.spin_margin > 0.0:
+            while self._monotonic() < start:
+                pass
+        lateness = self._monotonic() - start
+        missed = int(lateness // self.period) if lateness >= self.period else 0
+        self.latency = lateness - missed * self.period
+        return k + missed
 
     def late(self, k: int) -> bool:
         """True when tick k ended after its deadline (an overrun)."""

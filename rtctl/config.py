@@ -22,6 +22,7 @@ from typing import Any
 import yaml
 
 from rtctl.errors import ConfigError
+from rtctl.realtime import RealtimeConfig
 from rtctl.robot import Robot
 from rtctl.schema import Choice, Selected, build, format_path, param
 from rtctl.telemetry import TelemetryConfig
@@ -48,7 +49,8 @@ def _trajectory_params(name: str) -> type:
 @dataclass(frozen=True)
 class LoopConfig:
     period: float = param(0.0025, doc="control period T", unit="s", gt=0, le=1.0)
-    duration: float = param(20.0, doc="run length; the paper's criterion uses 20 s", unit="s", gt=0)
+    duration: float = param(20.0, doc="run length; the paper's criterion uses 20 s; .inf runs until stopped "
+                                      "(SIGTERM, SIGINT)", unit="s", gt=0, finite=False)
     clock: str = param("simulated", doc="simulated: free-running simulated time; realtime: monotonic deadlines",
                        choices=("simulated", "realtime"))
 
@@ -60,6 +62,24 @@ class WatchdogConfig:
     saturation_time: float = param(0.5, doc="a joint commanded at its torque limit this long raises the action",
                                    unit="s", gt=0)
     saturation_action: str = param("warn", doc="what long saturation does", choices=("warn", "fault"))
+    max_tracking_error: tuple[float, ...] = param((), doc="per joint bound on |q_ref - q|; empty: no bound",
+                                                  unit="rad", gt=0)
+    stale_ticks: int = param(3, doc="a measurement whose timestamp has not advanced for this many ticks faults",
+                             ge=1)
+
+
+@dataclass(frozen=True)
+class SafeStopConfig:
+    on_fault: str = param("sto", doc="sto: torque off in the faulting tick; ss1: ramp the torque to zero over "
+                                     "ramp_time while the loop runs, then torque off", choices=("sto", "ss1"))
+    ramp_time: float = param(0.2, doc="SS1 ramp length, for faults (if ss1) and for SIGTERM/SIGINT",
+                             unit="s", ge=0)
+
+
+@dataclass(frozen=True)
+class StatusConfig:
+    socket: str = param("", doc="Unix socket answering `rtctl status` (mode 0600); $VARS are expanded, "
+                                "e.g. $RUNTIME_DIRECTORY/status.sock under systemd; empty: none")
 
 
 @dataclass(frozen=True)
@@ -73,12 +93,17 @@ class RunConfig:
                                  schema=Choice("type", _trajectory_params))
     loop: LoopConfig = param(default_factory=LoopConfig, doc="rate and length of the run")
     watchdogs: WatchdogConfig = param(default_factory=WatchdogConfig, doc="fault detection policy")
+    safe_stop: SafeStopConfig = param(default_factory=SafeStopConfig, doc="how the arm is stopped")
+    realtime: RealtimeConfig = param(default_factory=RealtimeConfig, doc="scheduling, memory and GC "
+                                                                         "for --realtime runs")
     telemetry: TelemetryConfig = param(default_factory=TelemetryConfig, doc="per-tick CSV output")
+    status: StatusConfig = param(default_factory=StatusConfig, doc="live state for `rtctl status`")
     name: str = param("", doc="a name for this run, shown in logs")
 
 
 # Sections that a run file may give as the path of a YAML file of their own.
-SECTIONS = ("robot", "driver", "controller", "trajectory", "loop", "watchdogs", "telemetry")
+SECTIONS = ("robot", "driver", "controller", "trajectory", "loop", "watchdogs", "safe_stop", "realtime",
+            "telemetry", "status")
 
 
 # --------------------------------------------------------------------- YAML

@@ -6,6 +6,8 @@ import math
 import os
 import tempfile
 
+import numpy as np
+
 # Table 1 of the paper (real robot, DNBS, t = 20 s), per joint.
 PAPER_TABLE1 = (4.1611e-5, 0.0013)
 
@@ -43,14 +45,16 @@ def format_report(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _json_safe(value):
-    """NaN and infinities are not JSON: they become null."""
+def json_safe(value):
+    """NaN and infinities are not JSON: they become null; numpy scalars become Python's."""
+    if isinstance(value, np.generic):
+        value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
@@ -61,7 +65,7 @@ def write_json(path: str, data: dict) -> None:
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".rtctl-", suffix=".json")
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(_json_safe(data), f, indent=2, allow_nan=False)
+            json.dump(json_safe(data), f, indent=2, allow_nan=False)
             f.write("\n")
         os.replace(tmp, path)
     except BaseException:

@@ -24,6 +24,9 @@ class Link:
     viscous: float = param(0.0, doc="viscous friction coefficient fv", unit="Nm s/rad", ge=0)
     coulomb: float = param(0.0, doc="Coulomb friction level fc (sticks below it)", unit="Nm", ge=0)
     name: str = param("", doc="joint name for logs and telemetry")
+    q_min: float | None = param(None, doc="lowest allowed joint angle (a watchdog faults below it)", unit="rad")
+    q_max: float | None = param(None, doc="highest allowed joint angle (a watchdog faults above it)", unit="rad")
+    dq_max: float | None = param(None, doc="highest allowed joint speed |dq|", unit="rad/s", gt=0)
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,12 @@ class Robot:
 
     def coulomb(self) -> np.ndarray:
         return np.array([lk.coulomb for lk in self.links])
+
+    def joint_limits(self) -> np.ndarray:
+        """Per joint ``[q_min, q_max, dq_max]``, infinite where not configured."""
+        inf = np.inf
+        return np.array([[-inf if lk.q_min is None else lk.q_min, inf if lk.q_max is None else lk.q_max,
+                          inf if lk.dq_max is None else lk.dq_max] for lk in self.links])
 
     def rigid_bodies(self) -> np.ndarray:
         """Per link ``[length, com, mass, inertia]`` with the payload folded

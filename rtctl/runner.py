@@ -8,10 +8,13 @@ the drives, flush the telemetry, whatever happened in between.
 from __future__ import annotations
 
 import math
+import os
+import signal
+import sys
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
-
-import numpy as np
 
 from drivers import driver_class
 from drivers.base import Driver
@@ -20,10 +23,13 @@ from rtctl.clock import RealtimeClock, SimulatedClock
 from rtctl.config import RunConfig
 from rtctl.controllers import controller_class
 from rtctl.controllers.base import Controller
-from rtctl.loop import Loop
+from rtctl.loop import EXTRA_COLUMNS, Loop
+from rtctl.notify import Notifier
+from rtctl.realtime import RealtimeSetup
 from rtctl.stats import TrackingStats
 from rtctl.telemetry import TelemetryWriter, columns_for
 from rtctl.trajectory import Trajectory, build_trajectory
+from rtctl.supervisor import Supervisor
 from rtctl.watchdogs import Watchdogs
 
 
@@ -33,7 +39,8 @@ class Parts:
     driver: Driver
     controller: Controller
     trajectory: Trajectory
-    n_ticks: int
+    watchdogs: Watchdogs
+    n_ticks: int | None          # None: run until stopped
 
 
 def with_overrides(cfg: RunConfig, duration: float | None = None, realtime: bool = False,
@@ -57,54 +64,100 @@ def build(cfg: RunConfig) -> Parts:
     driver = driver_class(cfg.driver.name)(cfg.robot, period, cfg.driver.params)
     controller = controller_class(cfg.controller.name)(cfg.robot, cfg.controller.params, period)
     trajectory = build_trajectory(cfg.trajectory.params, cfg.robot.n_joints, period)
-    n_ticks = max(1, int(round(cfg.loop.duration / period)))
-    return Parts(cfg, driver, controller, trajectory, n_ticks)
+    watchdogs = Watchdogs(cfg.watchdogs, driver.torque_limit, period, cfg.robot.joint_limits())
+    n_ticks = None if math.isinf(cfg.loop.duration) else max(1, int(round(cfg.loop.duration / period)))
+    return Parts(cfg, driver, controller, trajectory, watchdogs, n_ticks)
+
+
+def _log(message: str) -> None:
+    print(f"rtctl: {message}", file=sys.stderr, flush=True)
+
+
+@contextmanager
+def _stop_on_signals(loop: Loop):
+    """SIGTERM and SIGINT ask the loop for a controlled stop (SS1) instead of killing it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, lambda *_: loop.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def execute(parts: Parts, started: float | None = None, load_weights: str | None = None,
-            save_weights: str | None = None) -> dict:
+            save_weights: str | None = None, log=_log) -> dict:
     """Run the built parts; return the run summary (see README, --summary-json).
 
     ``load_weights`` starts the controller from a saved memory (a warm start);
-    ``save_weights`` stores its memory at the end of the run.
+    ``save_weights`` stores its memory at the end of the run.  The drives are
+    disabled and the telemetry flushed whatever happens.
     """
     started = time.perf_counter() if started is None else started
     cfg, driver, controller = parts.cfg, parts.driver, parts.controller
-    period = cfg.loop.period
-    clock = RealtimeClock(period) if cfg.loop.clock == "realtime" else SimulatedClock(period)
+    period, realtime = cfg.loop.period, cfg.loop.clock == "realtime"
+    clock = RealtimeClock(period, cfg.realtime.spin_margin_us * 1e-6) if realtime else SimulatedClock(period)
     stats = TrackingStats(driver.torque_limit, period, parts.n_ticks)
-    watchdogs = Watchdogs(cfg.watchdogs, driver.torque_limit, period)
+    notifier = Notifier.from_environment()
+    notifier.status("warming up: compiling kernels")
     controller.warmup()
     if load_weights:
         weights.load_weights(load_weights, controller)
     telemetry = None
     if cfg.telemetry.path:
-        telemetry = TelemetryWriter(cfg.telemetry.path, columns_for(driver.n_joints),
+        telemetry = TelemetryWriter(os.path.expandvars(cfg.telemetry.path),
+                                    columns_for(driver.n_joints, EXTRA_COLUMNS),
                                     chunk_rows=cfg.telemetry.chunk_rows, fsync=cfg.telemetry.fsync)
+    loop = Loop(driver, controller, parts.trajectory, parts.watchdogs, clock, stats, telemetry,
+                ramp_ticks=int(round(cfg.safe_stop.ramp_time / period)), fault_ramps=cfg.safe_stop.on_fault == "ss1")
+    supervisor = Supervisor(loop, notifier, log, os.path.expandvars(cfg.status.socket)) if realtime else None
+    setup = RealtimeSetup(cfg.realtime) if realtime else None
+    grants = []
     try:
-        loop = Loop(driver, controller, parts.trajectory, watchdogs, clock, stats, telemetry)
         loop.warmup()
-        with driver:
+        if supervisor is not None:
+            supervisor.start()           # before SCHED_FIFO, so it does not inherit it
+        with driver, _stop_on_signals(loop):
             driver.enable()
+            if setup is not None:
+                grants = setup.enter()
+                for grant in grants:
+                    log(str(grant))
+            notifier.ready(f"running {cfg.name or cfg.controller.name} on {cfg.robot.name}")
             result = loop.run(parts.n_ticks)
     finally:
         driver.close()
+        if setup is not None:
+            setup.exit()
+        if supervisor is not None:
+            supervisor.stop()
+        notifier.stopping(f"stopped: {loop.stop.reason if loop.stop else 'run complete'}")
+        notifier.close()
         if telemetry is not None:
             telemetry.close()
     if save_weights:
         weights.save_weights(save_weights, controller)
+    return _summary(parts, result, loop, stats, started, load_weights, grants)
+
+
+def _summary(parts: Parts, result, loop: Loop, stats: TrackingStats, started: float, load_weights, grants) -> dict:
+    cfg, period = parts.cfg, parts.cfg.loop.period
     wall = time.perf_counter() - result.first_tick_at
-    simulated = result.ticks * period
     return {
         "ticks": result.ticks,
         "period_s": period,
         "faults": [result.fault.as_dict()] if result.fault else [],
-        "warnings": [w.as_dict() for w in watchdogs.warnings],
-        "overruns": watchdogs.overruns,
+        "stop": result.stop.as_dict() if result.stop else None,
+        "warnings": [w.as_dict() for w in parts.watchdogs.warnings],
+        "overruns": parts.watchdogs.overruns,
         "joints": stats.joints(),
+        "timing": loop.timing.summary(),
+        "realtime": [{"item": g.item, "granted": g.granted, "detail": g.detail} for g in grants],
         "startup_s": result.first_tick_at - started,
         "wall_s": wall,
-        "sim_speed_x": simulated / wall if wall > 0 else math.inf,
+        "sim_speed_x": result.ticks * period / wall if wall > 0 else math.inf,
         "robot": cfg.robot.name,
         "driver": cfg.driver.name,
         "controller": cfg.controller.name,

@@ -28,13 +28,14 @@ Path = tuple  # a key path: ("robot", "links", 1, "mass")
 def param(default: Any = _MISSING, *, doc: str, unit: str = "", ge: float | None = None,
           gt: float | None = None, le: float | None = None, lt: float | None = None,
           choices: tuple | None = None, min_len: int | None = None,
-          default_factory: Any = _MISSING, schema: Any = None) -> Any:
+          default_factory: Any = _MISSING, schema: Any = None, finite: bool = True) -> Any:
     """A config field: ``doc`` describes it, ``ge/gt/le/lt`` bound numbers
     (and every number of a list), ``choices`` restricts values, ``min_len``
     bounds list lengths, ``schema`` (a :class:`Choice`) replaces the type
-    annotation for tagged unions.  Without a default the key is required."""
+    annotation for tagged unions, ``finite=False`` admits ``.inf``.  Without a
+    default the key is required."""
     meta = dict(doc=doc, unit=unit, ge=ge, gt=gt, le=le, lt=lt, choices=choices, min_len=min_len,
-                schema=schema)
+                schema=schema, finite=finite)
     if default_factory is not _MISSING:
         return dataclasses.field(default_factory=default_factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -136,7 +137,7 @@ class _Builder:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise self.fail(path, f"expected a number, got {_kind(value)}{_float_hint(value)}")
             value = float(value)
-            if not math.isfinite(value):
+            if math.isnan(value) or (math.isinf(value) and meta.get("finite", True)):
                 raise self.fail(path, f"must be finite, got {value}")
         elif tp is int:
             if isinstance(value, bool) or not isinstance(value, int):

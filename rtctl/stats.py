@@ -40,10 +40,11 @@ class TrackingStats:
     error grows (it should be no worse than the whole run's).
     """
 
-    def __init__(self, torque_limit: np.ndarray, period: float, n_ticks: int, tail_s: float = 5.0):
+    def __init__(self, torque_limit: np.ndarray, period: float, n_ticks: int | None, tail_s: float = 5.0):
         self.limit = np.asarray(torque_limit, dtype=float)
         self.period = period
-        self.tail_start = max(0, n_ticks - int(round(tail_s / period)))
+        # an endless run has no last 5 s to speak of: its tail stays empty (NaN)
+        self.tail_start = max(0, n_ticks - int(round(tail_s / period))) if n_ticks else 2 ** 62
         self.acc = np.zeros((self.limit.shape[0], N_ACC))
         self.ticks = 0
         self.tail_ticks = 0
@@ -69,6 +70,6 @@ class TrackingStats:
                 "max_abs_tau": float(a[MAX_TAU]),
                 "sat_fraction": float(a[SAT] / n),
                 "rms_true": math.sqrt(a[SUM_E2_TRUE] / n),
-                "rms_tail": math.sqrt(a[SUM_E2_TAIL] / max(self.tail_ticks, 1)),
+                "rms_tail": math.sqrt(a[SUM_E2_TAIL] / self.tail_ticks) if self.tail_ticks else math.nan,
             })
         return out

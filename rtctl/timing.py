@@ -34,6 +34,15 @@ def _add(hist, maxima, counts, q, value_us):
     hist[q, min(b, BINS - 1)] += 1
 
 
+@njit(cache=True)
+def _add_tick(hist, maxima, counts, wake_us, compute_us, period_us):
+    """All three quantities of one tick in one call; period_us < 0: none (the first tick)."""
+    _add(hist, maxima, counts, 0, wake_us)
+    _add(hist, maxima, counts, 1, compute_us)
+    if period_us >= 0.0:
+        _add(hist, maxima, counts, 2, period_us)
+
+
 class TickTiming:
     """Histograms of the three timing quantities (see module doc)."""
 
@@ -42,13 +51,11 @@ class TickTiming:
         self.hist = np.zeros((n, BINS), dtype=np.int64)
         self.maxima = np.zeros(n)
         self.counts = np.zeros(n, dtype=np.int64)
-        _add(np.zeros((n, BINS), dtype=np.int64), np.zeros(n), np.zeros(n, dtype=np.int64), 0, 1.0)  # compile
+        _add_tick(np.zeros((n, BINS), dtype=np.int64), np.zeros(n), np.zeros(n, dtype=np.int64),
+                  1.0, 1.0, 1.0)  # compile now, not in the first tick
 
     def add(self, wake_us: float, compute_us: float, period_us: float | None) -> None:
-        _add(self.hist, self.maxima, self.counts, 0, wake_us)
-        _add(self.hist, self.maxima, self.counts, 1, compute_us)
-        if period_us is not None:
-            _add(self.hist, self.maxima, self.counts, 2, period_us)
+        _add_tick(self.hist, self.maxima, self.counts, wake_us, compute_us, -1.0 if period_us is None else period_us)
 
     def percentile(self, q: int, p: float) -> float:
         """The p-th percentile (0-100) of quantity q, as the upper edge of its bin (us)."""

@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 
 from rtctl import runner
+from drivers.base import Measurement
 from rtctl.config import WatchdogConfig, load_run
+from rtctl.errors import ConfigError
+from rtctl.trajectory import REF_WIDTH
 from rtctl.watchdogs import Watchdogs
 
 T = 0.0025
@@ -23,6 +26,16 @@ def parts():
 
 def watchdogs(**cfg):
     return Watchdogs(WatchdogConfig(**cfg), LIMIT, T)
+
+
+def check(wd, k, tau, parts, q=(0.0, 0.0), dq=(0.0, 0.0), q_ref=None, stamp=None):
+    """One tick's check_tick with a real measurement and reference of the given values."""
+    meas = Measurement(2)
+    meas.q[:], meas.dq[:] = q, dq
+    meas.stamp[0] = k * T if stamp is None else stamp
+    ref = np.zeros((2, REF_WIDTH))
+    ref[:, 0] = q if q_ref is None else q_ref
+    return wd.check_tick(k, k * T, meas, ref, np.asarray(tau, float), parts.controller, parts.driver)
 
 
 def test_consecutive_overruns_fault_at_the_limit():
@@ -55,14 +68,14 @@ def test_skipped_periods_count_as_overruns():
 
 
 def test_nonfinite_torque_faults_naming_the_joint(parts):
-    fault = watchdogs().check_tick(7, 7 * T, np.array([1.0, np.nan]), parts.controller, parts.driver)
+    fault = check(watchdogs(), 7, [1.0, np.nan], parts)
     assert fault.reason == "nonfinite_torque" and fault.joint == 2 and fault.tick == 7
 
 
 def test_saturation_held_for_the_configured_time_warns_once(parts):
     wd = watchdogs(saturation_time=10 * T, saturation_action="warn")
     for k in range(30):
-        assert wd.check_tick(k, k * T, np.array([0.0, -20.0]), parts.controller, parts.driver) is None
+        assert check(wd, k, np.array([0.0, -20.0]), parts) is None
     assert [(w.reason, w.joint, w.tick) for w in wd.warnings] == [("saturation", 2, 9)]
 
 
@@ -70,16 +83,47 @@ def test_saturation_that_ends_resets_its_timer(parts):
     wd = watchdogs(saturation_time=10 * T, saturation_action="fault")
     for k in range(30):
         tau = np.array([150.0 if k % 9 else 0.0, 0.0])   # drops below the limit every 9th tick
-        assert wd.check_tick(k, k * T, tau, parts.controller, parts.driver) is None
+        assert check(wd, k, tau, parts) is None
 
 
 def test_nonfinite_controller_state_faults(parts):
     parts.controller.alpha.P[1, 0, 0] = np.inf     # joint 2's covariance blew up
-    fault = watchdogs().check_tick(0, 0.0, np.zeros(2), parts.controller, parts.driver)
+    fault = check(watchdogs(), 0, [0.0, 0.0], parts)
     assert fault.reason == "nonfinite_state"
 
 
 def test_driver_fault_faults_with_its_reason(parts):
     parts.driver._latch_fault("drive 2 reports overcurrent")
-    fault = watchdogs().check_tick(0, 0.0, np.zeros(2), parts.controller, parts.driver)
+    fault = check(watchdogs(), 0, [0.0, 0.0], parts)
     assert fault.reason == "driver_fault" and "overcurrent" in fault.detail
+
+
+def test_a_joint_beyond_its_angle_limit_faults(parts):
+    wd = Watchdogs(WatchdogConfig(), LIMIT, T, np.array([[-1.0, 1.0, np.inf], [-2.0, 2.0, np.inf]]))
+    fault = check(wd, 3, [0.0, 0.0], parts, q=(0.5, 2.1))
+    assert fault.reason == "joint_limit" and fault.joint == 2 and "above q_max 2" in fault.detail
+
+
+def test_a_joint_faster_than_its_speed_limit_faults(parts):
+    wd = Watchdogs(WatchdogConfig(), LIMIT, T, np.array([[-np.inf, np.inf, 3.0], [-np.inf, np.inf, 3.0]]))
+    fault = check(wd, 3, [0.0, 0.0], parts, dq=(-3.5, 0.0))
+    assert fault.reason == "speed_limit" and fault.joint == 1
+
+
+def test_a_tracking_error_beyond_its_bound_faults(parts):
+    wd = watchdogs(max_tracking_error=(0.1, 0.1))
+    assert check(wd, 0, [0.0, 0.0], parts, q=(0.0, 0.0), q_ref=(0.05, -0.05)) is None
+    fault = check(wd, 1, [0.0, 0.0], parts, q=(0.0, 0.0), q_ref=(0.0, -0.2))
+    assert fault.reason == "tracking_error" and fault.joint == 2
+
+
+def test_a_measurement_whose_timestamp_stops_advancing_faults(parts):
+    wd = watchdogs(stale_ticks=3)
+    results = [check(wd, k, [0.0, 0.0], parts, stamp=0.5) for k in range(4)]
+    assert results[:3] == [None, None, None]
+    assert results[3].reason == "stale_measurement"
+
+
+def test_a_tracking_error_bound_of_the_wrong_length_is_refused():
+    with pytest.raises(ConfigError, match="watchdogs.max_tracking_error: 3 values given, the robot has 2 joints"):
+        watchdogs(max_tracking_error=(0.1, 0.1, 0.1))
