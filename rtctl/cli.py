@@ -2,7 +2,8 @@
 
 Every error rtctl expects (bad config, bad file, unavailable backend, a
 fault during the run) ends as one line on stderr and a non-zero exit code:
-2 for a bad invocation or config, 1 for a run that stopped on a fault.
+2 for a bad invocation or config, 1 for a run that stopped on a fault.  A
+run stopped by SIGTERM or SIGINT ramps the torque down (SS1) and exits 0.
 """
 from __future__ import annotations
 
@@ -56,6 +57,10 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     tune.add_argument("--json", metavar="PATH", help="write every candidate and its figures as JSON")
 
+    status = sub.add_parser("status", help="show a running daemon's live state")
+    status.add_argument("--socket", required=True, metavar="PATH", help="the daemon's status.socket")
+    status.add_argument("--json", action="store_true", help="print the raw JSON snapshot")
+
     bench = sub.add_parser("bench", help="measure controller, plant, tick and run speed")
     bench.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
@@ -83,6 +88,8 @@ def cmd_run(args) -> int:
         f = summary["faults"][0]
         print(f"rtctl: stopped on fault: {f['reason']} at tick {f['tick']}: {f['detail']}", file=sys.stderr)
         return 1
+    if summary["stop"]:
+        print(f"rtctl: stopped on request at tick {summary['stop']['tick']} (controlled stop)", file=sys.stderr)
     return 0
 
 
@@ -130,6 +137,15 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def cmd_status(args) -> int:
+    import json
+
+    from rtctl.status import format_status, query
+    snapshot = query(args.socket)
+    print(json.dumps(snapshot, indent=2) if args.json else format_status(snapshot))
+    return 0
+
+
 def cmd_bench(args) -> int:
     from rtctl import bench
     return bench.main(args)
@@ -139,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         commands = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "tune": cmd_tune,
-                    "bench": cmd_bench}
+                    "status": cmd_status, "bench": cmd_bench}
         return commands[args.command](args)
     except RtctlError as exc:
         print(f"rtctl: error: {exc}", file=sys.stderr)

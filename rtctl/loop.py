@@ -9,9 +9,10 @@ Every tick k, in this order:
      speed limits, the tracking error, a non-finite or long-saturated
      command, a non-finite controller state), then write the command (the
      driver clamps it to the drives' limits) unless a check tripped;
-  6. copy the tick into the running statistics, the timing histograms and
-     the telemetry block;
-  7. check the deadline (overruns).
+  6. copy the tick into the running statistics and the timing histograms;
+  7. check the deadline (overruns; an overrun fault cuts the torque at the
+     end of the late tick);
+  8. copy the tick into the telemetry block.
 
 A fault from any check is latched, with its reason, tick and values, and the
 loop stops the arm, by the one state machine below:
@@ -151,9 +152,9 @@ class Loop:
             timing.add(clock.latency * 1e6, (end - start) * 1e6,
                        None if previous is None else (start - previous) * 1e6)
             previous = start
-            self._record(k, clock.latency * 1e6, (end - start) * 1e6)
             if self.state == RUNNING:
                 self._on_fault(wd.check_deadline(k, k * self.period, clock.late(k), skipped))
+            self._record(k, clock.latency * 1e6, (end - start) * 1e6)
             self.ticks += 1
             k += 1
         return LoopResult(ticks=self.ticks, fault=self.fault, stop=self.stop, first_tick_at=first)

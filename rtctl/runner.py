@@ -23,6 +23,7 @@ from rtctl.clock import RealtimeClock, SimulatedClock
 from rtctl.config import RunConfig
 from rtctl.controllers import controller_class
 from rtctl.controllers.base import Controller
+from rtctl.errors import ConfigError
 from rtctl.loop import EXTRA_COLUMNS, Loop
 from rtctl.notify import Notifier
 from rtctl.realtime import RealtimeSetup
@@ -48,9 +49,8 @@ def with_overrides(cfg: RunConfig, duration: float | None = None, realtime: bool
     """Apply the CLI's --duration, --realtime and --telemetry to a loaded config."""
     loop = cfg.loop
     if duration is not None:
-        if not (duration > 0 and math.isfinite(duration)):
-            from rtctl.errors import ConfigError
-            raise ConfigError(f"--duration: must be > 0 s, got {duration}")
+        if not duration > 0:     # inf is allowed: run until stopped
+            raise ConfigError(f"--duration: must be > 0 s (or inf), got {duration}")
         loop = replace(loop, duration=duration)
     if realtime:
         loop = replace(loop, clock="realtime")
