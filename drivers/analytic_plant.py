@@ -267,7 +267,8 @@ class AnalyticPlant(SimulatedPlant):
                 self.fv, self.fc, w, M, A)
 
     def _advance(self, tau: np.ndarray, dt: float) -> None:
-        _advance_kernel(self._state, self._mode, tau, dt, self.options.substeps, self.body,
+        substeps = self.options.substeps * max(1, round(dt / self.period))   # same step length when periods were skipped
+        _advance_kernel(self._state, self._mode, tau, dt, substeps, self.body,
                         self.gravity, self._friction, self._work)
 
     def _true_state(self, q_out: np.ndarray, dq_out: np.ndarray) -> None:

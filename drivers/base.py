@@ -118,6 +118,11 @@ class Driver(ABC):
         _clamp(tau, self.torque_limit, self.command)
         self._write(self.command)
 
+    def periods_skipped(self, n: int) -> None:
+        """The loop skipped n whole periods (it was late).  Hardware needs nothing:
+        its time passed anyway, with the drives holding the last command.  A
+        simulated plant must integrate those periods too."""
+
     @property
     def fault(self) -> str | None:
         """The latched fault reason, or None.  Only a new driver clears it."""

@@ -86,7 +86,7 @@ class PymunkPlant(SimulatedPlant):
         self._last_rate = [float(v) for v in dq0]
 
     def _advance(self, tau: np.ndarray, dt: float) -> None:
-        for _ in range(self.options.substeps):
+        for _ in range(self.options.substeps * max(1, round(dt / self.period))):
             self._set_torques(tau)
             self._space.step(self.h)
 

@@ -17,8 +17,9 @@ initial state without advancing.
 Emulated hardware, per joint:
 - encoder: counts = floor(q * cpr / 2 pi + noise), noise ~ N(0, sigma) counts,
   reported angle = counts * 2 pi / cpr;
-- velocity: backward difference of the reported angle over one period, the
-  numerical differentiation the paper uses (0 at the first read);
+- velocity: backward difference of the reported angle over the time since
+  the previous reading (one period, or more when the loop skipped periods),
+  the numerical differentiation the paper uses (0 at the first read);
 - drive: the base class clamps commands to the torque limit; the command
   written at tick k acts from tick k + d (actuation delay, d ticks); no torque
   acts unless the driver is enabled, so a disabled arm falls under gravity.
@@ -99,6 +100,7 @@ class SimulatedPlant(Driver):
         self._delay_head = 0
         self._rng = np.random.default_rng(options.seed)
         self._tick = 0
+        self._skipped = 0
 
     # -- lifecycle hooks -------------------------------------------------
     def _open(self) -> None:
@@ -106,6 +108,7 @@ class SimulatedPlant(Driver):
         self._reset_physics(self.q0.copy(), self.dq0.copy())
         self._rng = np.random.default_rng(self.options.seed)
         self._tick = 0
+        self._skipped = 0
         self._torque_off()
         self._compile()
 
@@ -134,16 +137,23 @@ class SimulatedPlant(Driver):
         if self.state == "closed":
             raise DriverError(f"{type(self).__name__}.read(): driver is closed, open it first")
         first = self._tick == 0
+        elapsed = self.period * (1 + self._skipped)
         if not first:
-            self._advance(self.applied, self.period)
+            # periods the loop skipped pass too, with the last torque held, as on a real arm
+            self._advance(self.applied, elapsed)
+            self._tick += self._skipped
+        self._skipped = 0
         self._true_state(out.q_true, out.dq_true)
         noise_std = self.options.encoder_noise_counts
         if noise_std > 0.0:
             self._rng.standard_normal(out=self._noise)
         _encode(out.q_true, self._noise, noise_std, self._cpr, self.options.quantize,
-                self.period, first, self._q_prev, out.q, out.dq)
+                elapsed, first, self._q_prev, out.q, out.dq)
         out.stamp[0] = self._tick * self.period
         self._tick += 1
+
+    def periods_skipped(self, n: int) -> None:
+        self._skipped += n
 
     def _write(self, tau: np.ndarray) -> None:
         """Put the clamped command into the delay line; ``applied`` becomes

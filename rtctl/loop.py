@@ -146,6 +146,8 @@ class Loop:
             skipped, k = on_time - k, on_time
             if n_ticks is not None and k >= n_ticks:
                 break
+            if skipped:
+                self.driver.periods_skipped(skipped)
             start = clock.now()
             self._tick(k)
             end = clock.now()

@@ -11,11 +11,14 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
+import threading
 from dataclasses import dataclass
 
 from rtctl.schema import param
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+SWITCH_INTERVAL = 0.0005   # s; CPython's default 5 ms is two periods
 
 
 @dataclass(frozen=True)
@@ -67,24 +70,47 @@ def _mlockall() -> Grant:
     return Grant("mlockall", False, f"{os.strerror(err)} (raise LimitMEMLOCK / ulimit -l); pages may fault")
 
 
+def _helper_priority(thread: threading.Thread, priority: int) -> Grant:
+    name = f"SCHED_FIFO for thread {thread.name}"
+    try:
+        os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(priority))
+        return Grant(name, True, f"priority {priority}")
+    except (PermissionError, OSError, TypeError) as exc:
+        return Grant(name, False, f"{exc}; it may hold the GIL while descheduled and delay the loop")
+
+
 class RealtimeSetup:
-    """Apply the config's items with :meth:`enter`, undo what can be undone with :meth:`exit`."""
+    """Apply the config's items with :meth:`enter`, undo what can be undone with :meth:`exit`.
+
+    The loop thread's helpers (telemetry writer, supervisor) share its GIL: a
+    helper holding the GIL while preempted by an ordinary process would stall
+    the loop for a whole time slice (priority inversion).  So they run under
+    SCHED_FIFO too, just below the loop, and the interpreter's switch interval
+    is shortened, bounding how long the loop waits for a helper to let go.
+    """
 
     def __init__(self, cfg: RealtimeConfig):
         self.cfg = cfg
         self.grants: list[Grant] = []
         self._gc_was_enabled = gc.isenabled()
         self._policy = None
+        self._switch = None
 
-    def enter(self) -> list[Grant]:
+    def enter(self, helpers: list[threading.Thread] = ()) -> list[Grant]:
+        """Make the calling thread the real-time loop thread; ``helpers`` run just below it."""
         cfg = self.cfg
         self._policy = (os.sched_getscheduler(0), os.sched_getparam(0))
+        self._switch = sys.getswitchinterval()
         if cfg.cpus:
             self.grants.append(_affinity(cfg.cpus))
         if cfg.mlockall:
             self.grants.append(_mlockall())
         if cfg.sched_fifo:
             self.grants.append(_sched_fifo(cfg.priority))
+            for thread in helpers:
+                self.grants.append(_helper_priority(thread, max(1, cfg.priority - 1)))
+        sys.setswitchinterval(SWITCH_INTERVAL)
+        self.grants.append(Grant("GIL switch interval", True, f"{SWITCH_INTERVAL * 1e3:g} ms"))
         if cfg.gc != "normal":
             if cfg.gc == "freeze":
                 gc.collect()
@@ -95,6 +121,8 @@ class RealtimeSetup:
 
     def exit(self) -> None:
         """Back to normal scheduling and garbage collection (memory stays locked)."""
+        if self._switch is not None:
+            sys.setswitchinterval(self._switch)
         if self.cfg.gc != "normal":
             if self._gc_was_enabled:
                 gc.enable()

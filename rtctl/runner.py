@@ -122,7 +122,8 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
         with driver, _stop_on_signals(loop):
             driver.enable()
             if setup is not None:
-                grants = setup.enter()
+                helpers = [t for t in (supervisor and supervisor.thread, telemetry and telemetry.thread) if t]
+                grants = setup.enter(helpers)
                 for grant in grants:
                     log(str(grant))
             notifier.ready(f"running {cfg.name or cfg.controller.name} on {cfg.robot.name}")

@@ -9,8 +9,9 @@ it), and:
   - logs overruns at most once a second (every overrun is counted by the
     watchdogs; only the log is rate-limited);
   - answers ``rtctl status`` on its socket.
-It runs at normal priority: it is started before the loop thread raises its
-own scheduling class, so it does not inherit SCHED_FIFO.
+It is started before the loop thread raises its own scheduling class, and
+then set just below it (see rtctl.realtime: a thread sharing the loop's GIL
+must not be preempted by ordinary processes).
 """
 from __future__ import annotations
 
@@ -34,15 +35,15 @@ class Supervisor:
         self._last_log = -1e9
         self._logged_overruns = 0
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="rtctl-supervisor", daemon=True)
+        self.thread = threading.Thread(target=self._run, name="rtctl-supervisor", daemon=True)
 
     def start(self) -> None:
-        self._thread.start()
+        self.thread.start()
 
     def stop(self) -> None:
         self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+        if self.thread.is_alive():
+            self.thread.join(timeout=2.0)
         if self.server is not None:
             self.server.close()
 

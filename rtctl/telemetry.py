@@ -109,8 +109,8 @@ class TelemetryWriter:
         self._error_reported = False
         self._closed = False
         # daemon: a run that dies without close() must still exit; use `with`.
-        self._thread = threading.Thread(target=self._drain, name="telemetry", daemon=True)
-        self._thread.start()
+        self.thread = threading.Thread(target=self._drain, name="telemetry", daemon=True)
+        self.thread.start()
 
     def _open(self):
         try:
@@ -154,7 +154,7 @@ class TelemetryWriter:
             self._full.put((self.block, self.row))
             self.row = 0
         self._full.put(None)
-        self._thread.join()
+        self.thread.join()
         try:
             self._file.close()
         except OSError as e:

@@ -210,3 +210,25 @@ def test_reopening_starts_again_from_the_initial_state(arm_a):
     first = readings(plant, 50)
     again = readings(plant, 50)
     np.testing.assert_array_equal(first["q"], again["q"])
+
+
+@pytest.mark.parametrize("plant_class", [AnalyticPlant, PymunkPlant])
+def test_periods_the_loop_skipped_are_integrated_with_the_torque_held(arm_a, plant_class):
+    """Two plants, one read every period and one told of a skipped period: same state, same stamp."""
+    from drivers.base import Measurement
+    a = plant_class(arm_a, 0.0025, plant_class.Options())
+    b = plant_class(arm_a, 0.0025, plant_class.Options())
+    ma, mb = Measurement(2), Measurement(2)
+    tau = np.array([20.0, 3.0])
+    with a, b:
+        a.enable(), b.enable()
+        for plant, m in ((a, ma), (b, mb)):
+            plant.read(m)
+            plant.write(tau)
+        a.read(ma)                      # period 1 (a is read; b skips it)
+        a.write(tau)
+        b.periods_skipped(1)
+        a.read(ma)
+        b.read(mb)                      # both at the end of period 2
+    np.testing.assert_allclose(mb.q_true, ma.q_true, atol=1e-12)
+    assert mb.stamp[0] == ma.stamp[0] == 2 * 0.0025
