@@ -1,5 +1,8 @@
 """``rtctl bench``: how fast each part of a tick is, measured, not asserted.
 
+``rtctl bench --loop`` instead runs the loop in real time beside cyclictest
+and compares their wake-up latencies (issue 4's figures).
+
 Figures (microseconds unless named otherwise; median and 99th percentile):
   controller_step_us   one controller step for all joints, called from Python
   plant_step_us        one plant step (read + write) per simulated backend
@@ -15,7 +18,9 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -135,6 +140,12 @@ def bench_startup() -> dict:
 
 
 def main(args) -> int:
+    if args.loop:
+        figures = bench_loop(args)
+        print(format_loop_bench(figures))
+        if args.json:
+            write_json(args.json, figures)
+        return 0
     cfg = load_run(default_config_path())
     n = 2000 if args.quick else 20000
     figures = {
@@ -171,3 +182,82 @@ def format_bench(f: dict) -> str:
     s = f["startup_s"]
     lines.append(f"start-up to first tick       cold {s['cold']:.2f} s   warm {s['warm']:.2f} s")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------- bench --loop
+def _cyclictest(period_us: int, seconds: float, priority: int, cpu: int | None):
+    """Start Debian's cyclictest (rt-tests) for the same period and priority; None if absent."""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return None
+    loops = max(1, int(seconds * 1e6 / period_us))
+    cmd = [exe, "-m", "-q", "-p", str(priority), "-i", str(period_us), "-l", str(loops), "-h", "20000", "-t", "1"]
+    if cpu is not None:
+        cmd += ["-a", str(cpu)]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _cyclictest_figures(output: str) -> dict:
+    """p50, p99 and max (us) from cyclictest's histogram output (1 us bins, plus overflows)."""
+    counts = {}
+    maximum = None
+    for line in output.splitlines():
+        parts = line.split()
+        if len(parts) == 2 and parts[0].isdigit() and parts[1].isdigit():
+            counts[int(parts[0])] = int(parts[1])
+        elif line.startswith("# Max Latencies:"):
+            maximum = float(line.split(":")[1].split()[0])
+    lat = np.array(sorted(counts))
+    n = np.array([counts[k] for k in lat])
+    total = n.sum()
+    if total == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": maximum}
+    cum = np.cumsum(n)
+
+    def pct(p):
+        i = int(np.searchsorted(cum, math.ceil(p / 100 * total)))
+        return float(lat[i]) if i < len(lat) else float(maximum)
+    return {"p50": pct(50), "p99": pct(99), "max": maximum, "samples": int(total)}
+
+
+def bench_loop(args) -> dict:
+    """The loop in real time at args.rate for args.seconds, beside cyclictest on the other CPU."""
+    period = 1.0 / args.rate
+    cpus = sorted(os.sched_getaffinity(0))
+    loop_cpu, test_cpu = (cpus[0], cpus[1]) if len(cpus) > 1 else (None, None)
+    overrides = [f"loop.period={period!r}", f"realtime.priority={args.priority}",
+                 "watchdogs.max_consecutive_overruns=1000000000", "watchdogs.overrun_threshold=1000000000"]
+    if loop_cpu is not None:
+        overrides.append(f"realtime.cpus=[{loop_cpu}]")
+    cfg = runner.with_overrides(load_run(default_config_path(), overrides), args.seconds, realtime=True)
+    parts = runner.build(cfg)
+    cyclic = _cyclictest(int(round(period * 1e6)), args.seconds, args.priority, test_cpu)
+    summary = runner.execute(parts, log=lambda message: print(f"  {message}"))
+    ct = {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    if cyclic is not None:
+        out, _ = cyclic.communicate(timeout=args.seconds + 60)
+        ct = _cyclictest_figures(out)
+    wake = summary["timing"]["wake_us"]
+    return {"rate_hz": args.rate, "seconds": args.seconds, "priority": args.priority,
+            "p50_us": wake["p50"], "p99_us": wake["p99"], "p99.9_us": wake["p99.9"], "max_us": wake["max"],
+            "overruns": summary["overruns"], "ticks": summary["ticks"],
+            "compute_us": summary["timing"]["compute_us"],
+            "cyclictest_p50_us": ct["p50"], "cyclictest_p99_us": ct["p99"], "cyclictest_max_us": ct["max"],
+            "p99_ratio": wake["p99"] / ct["p99"] if ct["p99"] else math.nan,
+            "cyclictest_above_period": (ct["max"] or 0) > period * 1e6,
+            "realtime": summary["realtime"]}
+
+
+def format_loop_bench(f: dict) -> str:
+    c = f["compute_us"]
+    return "\n".join([
+        f"loop at {f['rate_hz']:g} Hz for {f['seconds']:g} s, SCHED_FIFO priority {f['priority']} (pymunk plant)",
+        f"  rtctl wake-up latency   p50 {f['p50_us']:8.1f}  p99 {f['p99_us']:8.1f}  p99.9 {f['p99.9_us']:8.1f}"
+        f"  max {f['max_us']:8.1f} us",
+        f"  rtctl compute time      p50 {c['p50']:8.1f}  p99 {c['p99']:8.1f}  max {c['max']:8.1f} us",
+        f"  cyclictest latency      p50 {f['cyclictest_p50_us']:8.1f}  p99 {f['cyclictest_p99_us']:8.1f}"
+        f"  {'':17}max {f['cyclictest_max_us'] or math.nan:8.1f} us",
+        f"  p99 ratio rtctl / cyclictest {f['p99_ratio']:.2f} (target <= 1.5); "
+        f"{f['overruns']} overruns in {f['ticks']} ticks; cyclictest "
+        f"{'saw' if f['cyclictest_above_period'] else 'did not see'} a latency above the period",
+    ])

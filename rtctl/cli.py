@@ -64,6 +64,10 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="measure controller, plant, tick and run speed")
     bench.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
+    bench.add_argument("--loop", action="store_true", help="run the real-time loop beside cyclictest instead")
+    bench.add_argument("--rate", type=float, default=400.0, help="--loop: loop rate in Hz (default 400)")
+    bench.add_argument("--seconds", type=float, default=10.0, help="--loop: how long (default 10 s)")
+    bench.add_argument("--priority", type=int, default=80, help="--loop: SCHED_FIFO priority (default 80)")
     return parser
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -149,3 +150,27 @@ def test_load_weights_of_the_wrong_controller_is_one_line_and_exit_2(tmp_path):
                  str(weights)).returncode == 0
     assert_one_line_error(rtctl("run", "--duration", "0.1", "--set", f"controller={CONFIG}/controllers/pid.yaml",
                                 "--load-weights", str(weights)), "w.npz", "weights of a dnbs controller")
+
+
+def test_bench_loop_reports_the_loop_beside_cyclictest(tmp_path):
+    out = tmp_path / "loop.json"
+    result = rtctl("bench", "--loop", "--seconds", "1", "--json", str(out))
+    assert result.returncode == 0, result.stderr
+    f = json.loads(out.read_text())
+    assert set(f) >= {"p50_us", "p99_us", "max_us", "overruns", "ticks", "cyclictest_p50_us",
+                      "cyclictest_p99_us", "cyclictest_max_us"}
+    assert f["ticks"] + f["overruns"] >= 399 and f["p50_us"] > 0
+    if shutil.which("cyclictest"):                     # .ci/run installs Debian's rt-tests
+        assert f["cyclictest_p50_us"] > 0 and f["cyclictest_max_us"] >= f["cyclictest_p99_us"]
+
+
+def test_bench_prints_every_figure_and_writes_them(tmp_path):
+    out = tmp_path / "bench.json"
+    result = rtctl("bench", "--quick", "--json", str(out))
+    assert result.returncode == 0, result.stderr
+    f = json.loads(out.read_text())
+    assert set(f["plant_step_us"]) == {"pymunk", "analytic"} and set(f["sim_speed_x"]) == {"pymunk", "analytic"}
+    for key in ("controller_step_us", "tick_us"):
+        assert f[key]["median"] > 0 and f[key]["p99"] >= f[key]["median"]
+    assert f["numba_vs_numpy_x"] > 1
+    assert f["startup_s"]["cold"] > 0 and f["startup_s"]["warm"] > 0
