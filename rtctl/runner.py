@@ -107,7 +107,7 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
         weights.load_weights(load_weights, controller)
     telemetry = None
     if cfg.telemetry.path:
-        telemetry = TelemetryWriter(os.path.expandvars(cfg.telemetry.path),
+        telemetry = TelemetryWriter(time.strftime(os.path.expandvars(cfg.telemetry.path)),
                                     columns_for(driver.n_joints, EXTRA_COLUMNS),
                                     chunk_rows=cfg.telemetry.chunk_rows, fsync=cfg.telemetry.fsync)
     loop = Loop(driver, controller, parts.trajectory, parts.watchdogs, clock, stats, telemetry,

@@ -56,7 +56,8 @@ def joint_column(i: int, field: int) -> int:
 
 @dataclass(frozen=True)
 class TelemetryConfig:
-    path: str = param("", doc="CSV file written during the run; empty: no telemetry")
+    path: str = param("", doc="CSV file written during the run; $VARS and strftime fields (%Y%m%d-%H%M%S) "
+                              "are expanded; empty: no telemetry")
     chunk_rows: int = param(400, doc="rows per block handed to the writer thread "
                                      "(400 at 2.5 ms = one write per second)", ge=1)
     fsync: bool = param(False, doc="fsync after every block, so rows survive a power cut too")
