@@ -103,7 +103,7 @@ def cmd_check(args) -> int:
     parts = runner.build(cfg)
     print(f"{path}: ok ({cfg.robot.name}, {parts.cfg.robot.n_joints} joints, {cfg.driver.name} backend, "
           f"{cfg.controller.name} controller, {cfg.trajectory.name} trajectory, "
-          f"{parts.n_ticks} ticks of {cfg.loop.period * 1e3:g} ms)")
+          f"{'until stopped' if parts.n_ticks is None else f'{parts.n_ticks} ticks'} at {cfg.loop.period * 1e3:g} ms)")
     return 0
 
 
