@@ -14,7 +14,7 @@ the file and line (or the ``--set`` that caused it) and the key path.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any

@@ -10,7 +10,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 
 from rtctl.loop import STOPPED
 from rtctl.status import query
