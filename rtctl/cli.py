@@ -46,6 +46,8 @@ def _parser() -> argparse.ArgumentParser:
     compare.add_argument("--controller", dest="profiles", action="append", metavar="FILE",
                          help="a controller profile to include (repeatable; default: one per type)")
     compare.add_argument("--duration", type=float, metavar="S", help="run length in seconds")
+    compare.add_argument("--cases", metavar="FILE", help="run every profile on each case of FILE "
+                         "(e.g. config/cases/heldout.yaml)")
     compare.add_argument("--summary-json", metavar="PATH", help="write every run's figures as JSON")
 
     tune = sub.add_parser("tune", help="search a controller's parameters on the simulated plant")
@@ -110,11 +112,17 @@ def cmd_check(args) -> int:
 def cmd_compare(args) -> int:
     from pathlib import Path
 
-    from rtctl.compare import compare, format_comparison
+    from rtctl.compare import compare, compare_cases, format_cases, format_comparison, load_cases
     from rtctl.config import default_config_path
     from rtctl.results import write_json
     path = Path(args.config or default_config_path())
     profiles = [Path(p) for p in args.profiles] if args.profiles else None
+    if args.cases:
+        results = compare_cases(path, args.overrides, load_cases(Path(args.cases)), profiles, args.duration)
+        print(format_cases(results))
+        if args.summary_json:
+            write_json(args.summary_json, {"cases": results})
+        return 0
     rows = compare(path, args.overrides, profiles, args.duration)
     print(format_comparison(rows))
     if args.summary_json:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import yaml
+
 from rtctl import runner
 from rtctl.config import load_run
 from rtctl.controllers import CONTROLLERS, controller_class
@@ -35,7 +37,8 @@ def compare(run_file: Path, overrides: list[str], profiles: list[Path] | None = 
     rows = []
     for profile in profiles:
         try:
-            cfg = runner.with_overrides(load_run(run_file, [*overrides, f"controller={profile}"]), duration)
+            # the profile first, so that overrides of controller keys apply to it
+            cfg = runner.with_overrides(load_run(run_file, [f"controller={profile}", *overrides]), duration)
             parts = runner.build(cfg)
         except ConfigError as exc:
             rows.append({"profile": str(profile), "error": str(exc)})
@@ -45,6 +48,52 @@ def compare(run_file: Path, overrides: list[str], profiles: list[Path] | None = 
         summary.update(profile=str(profile), decentralized=cls.decentralized, model_based=cls.model_based)
         rows.append(summary)
     return rows
+
+
+def load_cases(path: Path) -> dict[str, list[str]]:
+    """A cases file: name -> list of --set overrides; section files relative to the cases file."""
+    tree = yaml.safe_load(Path(path).read_text()) if Path(path).is_file() else None
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{path}: a cases file must be a mapping of case name to a list of key=value")
+    cases = {}
+    for name, sets in tree.items():
+        if not isinstance(sets, list) or not all(isinstance(x, str) for x in sets):
+            raise ConfigError(f"{path}: case {name!r}: expected a list of key=value")
+        cases[str(name)] = [_resolve_section_file(x, Path(path).parent) for x in sets]
+    return cases
+
+
+def _resolve_section_file(override: str, folder: Path) -> str:
+    key, _, value = override.partition("=")
+    if "." not in key and value.endswith((".yaml", ".yml")) and not Path(value).is_absolute():
+        return f"{key}={(folder / value).resolve()}"
+    return override
+
+
+def compare_cases(run_file: Path, overrides: list[str], cases: dict[str, list[str]],
+                  profiles: list[Path] | None = None, duration: float | None = None) -> dict[str, list[dict]]:
+    """:func:`compare` once per case, the case's overrides added to ``overrides``."""
+    return {name: compare(run_file, [*overrides, *sets], profiles, duration) for name, sets in cases.items()}
+
+
+def format_cases(results: dict[str, list[dict]]) -> str:
+    """One line per case: each profile's RMS per joint (or why it did not run), and faults."""
+    profiles = [Path(r["profile"]).stem for r in next(iter(results.values()))]
+    lines = [f"{'case':<16}" + "".join(f" {p:>26}" for p in profiles), "-" * (16 + 27 * len(profiles))]
+    for case, rows in results.items():
+        cells = []
+        for r in rows:
+            if "error" in r:
+                cells.append(f"{'n/a':>26}")
+                continue
+            rms = " / ".join(f"{j['rms']:.2e}" for j in r["joints"])
+            sat = max(j["sat_fraction"] for j in r["joints"])
+            flag = "F" if r["faults"] else ("S" if sat >= 0.01 else " ")
+            cells.append(f" {rms:>24}{flag}")
+        lines.append(f"{case:<16}" + "".join(cells))
+    lines.append("RMS error per joint [rad] (eq. 27); F: the run faulted; S: saturated on 1 % of ticks or more; "
+                 "n/a: the profile does not apply")
+    return "\n".join(lines)
 
 
 def format_comparison(rows: list[dict]) -> str:

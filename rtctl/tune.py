@@ -152,7 +152,7 @@ def evaluate(job: tuple) -> tuple[float, dict]:
     run_file, base_sets, space, candidate = job
     summaries = {}
     for name, sets in space.scenarios.items():
-        overrides = [*base_sets, f"driver.backend={space.backend}", *_overrides_for(space.profile, candidate), *sets]
+        overrides = [*_overrides_for(space.profile, candidate), *base_sets, f"driver.backend={space.backend}", *sets]
         cfg = runner.with_overrides(load_run(run_file, overrides), space.duration)
         s = runner.execute(runner.build(cfg))
         summaries[name] = {"faults": s["faults"], "joints": s["joints"]}
@@ -162,7 +162,7 @@ def evaluate(job: tuple) -> tuple[float, dict]:
 # ---------------------------------------------------------------- search
 def _base_candidate(space: Space, run_file: Path, base_sets: list[str]) -> dict:
     """The base profile's own values of the searched keys (clamped into their ranges)."""
-    cfg = load_run(run_file, [*base_sets, f"controller={space.profile}"])
+    cfg = load_run(run_file, [f"controller={space.profile}", *base_sets])
     out = {}
     for name, r in space.ranges.items():
         value = cfg.controller.params

@@ -174,3 +174,19 @@ def test_bench_prints_every_figure_and_writes_them(tmp_path):
         assert f[key]["median"] > 0 and f[key]["p99"] >= f[key]["median"]
     assert f["numba_vs_numpy_x"] > 1
     assert f["startup_s"]["cold"] > 0 and f["startup_s"]["warm"] > 0
+
+
+def test_compare_cases_runs_every_profile_on_every_case_and_marks_what_does_not_apply(tmp_path):
+    cases = tmp_path / "cases.yaml"
+    cases.write_text("paper: []\nheavier: [robot.payload=1.0]\nseeded: [controller.seed=3]\n"
+                     f"setpoint: [trajectory={CONFIG}/trajectories/setpoint.yaml]\n")
+    out = tmp_path / "cases.json"
+    result = rtctl("compare", "--cases", str(cases), "--duration", "0.25", "--set", "driver.backend=analytic",
+                   "--controller", f"{CONFIG}/controllers/pid.yaml", "--controller", f"{CONFIG}/controllers/dnbs.yaml",
+                   "--summary-json", str(out))
+    assert result.returncode == 0, result.stderr
+    runs = json.loads(out.read_text())["cases"]
+    assert list(runs) == ["paper", "heavier", "seeded", "setpoint"]
+    assert "unknown key 'seed'" in runs["seeded"][0]["error"]          # the PID has no seed
+    assert runs["seeded"][1]["ticks"] == 100 and runs["setpoint"][1]["trajectory"] == "setpoint"
+    assert runs["heavier"][0]["joints"][1]["rms"] != runs["paper"][0]["joints"][1]["rms"]
