@@ -92,38 +92,40 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
     """Run the built parts; return the run summary (see README, --summary-json).
 
     ``load_weights`` starts the controller from a saved memory (a warm start);
-    ``save_weights`` stores its memory at the end of the run.  The drives are
-    disabled and the telemetry flushed whatever happens.
+    ``save_weights`` stores its memory at the end of the run.  Whatever
+    happens, the drives are disabled, the threads stopped and the telemetry
+    flushed.
     """
     started = time.perf_counter() if started is None else started
     cfg, driver, controller = parts.cfg, parts.driver, parts.controller
     period, realtime = cfg.loop.period, cfg.loop.clock == "realtime"
-    clock = RealtimeClock(period, cfg.realtime.spin_margin_us * 1e-6) if realtime else SimulatedClock(period)
-    stats = TrackingStats(driver.torque_limit, period, parts.n_ticks)
     notifier = Notifier.from_environment()
     notifier.status("warming up: compiling kernels")
     controller.warmup()
     if load_weights:
         weights.load_weights(load_weights, controller)
-    telemetry = None
-    if cfg.telemetry.path:
-        telemetry = TelemetryWriter(time.strftime(os.path.expandvars(cfg.telemetry.path)),
-                                    columns_for(driver.n_joints, EXTRA_COLUMNS),
-                                    chunk_rows=cfg.telemetry.chunk_rows, fsync=cfg.telemetry.fsync)
-    loop = Loop(driver, controller, parts.trajectory, parts.watchdogs, clock, stats, telemetry,
-                ramp_ticks=int(round(cfg.safe_stop.ramp_time / period)), fault_ramps=cfg.safe_stop.on_fault == "ss1")
-    supervisor = Supervisor(loop, notifier, log, os.path.expandvars(cfg.status.socket)) if realtime else None
-    setup = RealtimeSetup(cfg.realtime) if realtime else None
+    telemetry = supervisor = setup = loop = None
     grants = []
     try:
+        if cfg.telemetry.path:
+            telemetry = TelemetryWriter(time.strftime(os.path.expandvars(cfg.telemetry.path)),
+                                        columns_for(driver.n_joints, EXTRA_COLUMNS),
+                                        chunk_rows=cfg.telemetry.chunk_rows, fsync=cfg.telemetry.fsync)
+        clock = RealtimeClock(period, cfg.realtime.spin_margin_us * 1e-6) if realtime else SimulatedClock(period)
+        loop = Loop(driver, controller, parts.trajectory, parts.watchdogs, clock,
+                    TrackingStats(driver.torque_limit, period, parts.n_ticks), telemetry,
+                    ramp_ticks=int(round(cfg.safe_stop.ramp_time / period)),
+                    fault_ramps=cfg.safe_stop.on_fault == "ss1")
         loop.warmup()
-        if supervisor is not None:
-            supervisor.start()           # before SCHED_FIFO, so it does not inherit it
+        if realtime:
+            supervisor = Supervisor(loop, notifier, log, os.path.expandvars(cfg.status.socket))
+            supervisor.start()
+            setup = RealtimeSetup(cfg.realtime)
         with driver, _stop_on_signals(loop):
             driver.enable()
             if setup is not None:
-                helpers = [t for t in (supervisor and supervisor.thread, telemetry and telemetry.thread) if t]
-                grants = setup.enter(helpers)
+                # the loop thread takes SCHED_FIFO; the helpers that share its GIL run just below it
+                grants = setup.enter([t.thread for t in (supervisor, telemetry) if t is not None])
                 for grant in grants:
                     log(str(grant))
             notifier.ready(f"running {cfg.name or cfg.controller.name} on {cfg.robot.name}")
@@ -134,16 +136,17 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
             setup.exit()
         if supervisor is not None:
             supervisor.stop()
-        notifier.stopping(f"stopped: {loop.stop.reason if loop.stop else 'run complete'}")
+        stop = loop.stop.reason if loop is not None and loop.stop else "run complete"
+        notifier.stopping(f"stopped: {stop}")
         notifier.close()
         if telemetry is not None:
             telemetry.close()
     if save_weights:
         weights.save_weights(save_weights, controller)
-    return _summary(parts, result, loop, stats, started, load_weights, grants)
+    return _summary(parts, result, loop, started, load_weights, grants)
 
 
-def _summary(parts: Parts, result, loop: Loop, stats: TrackingStats, started: float, load_weights, grants) -> dict:
+def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, grants) -> dict:
     cfg, period = parts.cfg, parts.cfg.loop.period
     wall = time.perf_counter() - result.first_tick_at
     return {
@@ -153,7 +156,7 @@ def _summary(parts: Parts, result, loop: Loop, stats: TrackingStats, started: fl
         "stop": result.stop.as_dict() if result.stop else None,
         "warnings": [w.as_dict() for w in parts.watchdogs.warnings],
         "overruns": parts.watchdogs.overruns,
-        "joints": stats.joints(),
+        "joints": loop.stats.joints(),
         "timing": loop.timing.summary(),
         "realtime": [{"item": g.item, "granted": g.granted, "detail": g.detail} for g in grants],
         "startup_s": result.first_tick_at - started,

@@ -190,3 +190,11 @@ def test_compare_cases_runs_every_profile_on_every_case_and_marks_what_does_not_
     assert "unknown key 'seed'" in runs["seeded"][0]["error"]          # the PID has no seed
     assert runs["seeded"][1]["ticks"] == 100 and runs["setpoint"][1]["trajectory"] == "setpoint"
     assert runs["heavier"][0]["joints"][1]["rms"] != runs["paper"][0]["joints"][1]["rms"]
+
+
+def test_an_unusable_status_socket_is_one_line_and_exit_2(tmp_path):
+    assert_one_line_error(rtctl("run", "--realtime", "--duration", "0.1", "--set", "driver.backend=analytic",
+                                "--set", f"status.socket={tmp_path}/missing/dir/s.sock",
+                                "--set", f"telemetry.path={tmp_path}/t.csv"),
+                          "status socket")
+    assert (tmp_path / "t.csv").read_text().startswith("t,")      # the telemetry file was closed cleanly
