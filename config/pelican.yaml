@@ -4,7 +4,7 @@ name: paper_experiment_pelican
 robot: robots/pelican.yaml
 driver:
   backend: pymunk
-controller: controllers/dnbs.yaml
+controller: controllers/dnbs_pelican.yaml
 trajectory: trajectories/paper.yaml
 loop:
   period: 0.0025

@@ -9,8 +9,8 @@ inverse of eq. 15 is a scalar division:
     w <- w + eta K e                   eq. 14
     P <- P - K H^T P + Q               eq. 16
 
-P (L, L) is symmetric; Q and R are the diagonal entries of the paper's
-diagonal Q and (1 x 1) R.  ``e`` is the training error the caller chooses
+P (L, L) is symmetric; q (L,) is the diagonal of the paper's diagonal Q
+(the paper uses one value for every node) and r its (1 x 1) R.  ``e`` is the training error the caller chooses
 (eq. 26 for DNBS).
 """
 from __future__ import annotations
@@ -22,7 +22,8 @@ from numba import njit
 def ekf_update(w, P, H, e, q, r, eta, PH):
     """One EKF step on w (L,) and P (L, L) in place.
 
-    ``PH`` (L,) is scratch; on return it holds K = P H M, the Kalman gain.
+    ``q`` (L,) is the diagonal of Q; ``PH`` (L,) is scratch, on return it
+    holds K = P H M, the Kalman gain.
     """
     n = w.shape[0]
     hph = 0.0
@@ -40,7 +41,7 @@ def ekf_update(w, P, H, e, q, r, eta, PH):
             p_ab = P[a, b] - m * PH[a] * PH[b]   # eq. 16
             P[a, b] = p_ab
             P[b, a] = p_ab
-        P[a, a] += q                         # eq. 16, Q diagonal
+        P[a, a] += q[a]                      # eq. 16, Q diagonal
     for a in range(n):
         PH[a] *= m                           # K = P H M, eq. 15
         w[a] += eta * PH[a] * e              # eq. 14

@@ -29,10 +29,12 @@ def net(**kw):
 
 
 def params(n=2, **kw):
-    joints = [JointNetworks(net(terms="degree2", scale=(0.7, 1.3)),
-                            net(terms="degree2", scale=(1.0, 0.2, 0.4), error_gain=40.0))]
-    joints += [JointNetworks(net(terms="degree1"),
-                             net(exponents=((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (0, 3, 0))))]
+    joints = [JointNetworks(net(terms="degree2", scale=(0.7, 1.3), offset=(0.3, -0.2), error_rate=0.01),
+                            net(terms="degree2", scale=(1.0, 0.2, 0.4), error_gain=40.0, error_rate=0.05,
+                                error_limit=1.5, output_limit=2.0, q_terms=1e-3))]
+    joints += [JointNetworks(net(terms="degree1", error_limit=0.05, output_limit=0.5),
+                             net(exponents=((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (0, 3, 0)),
+                                 offset=(0.5, 0.0, -1.0)))]
     joints += [joints[0]] * (n - 2)
     return Params(joints=tuple(joints), **kw)
 
@@ -65,45 +67,50 @@ def run(c, rng, steps):
     return np.array(out)
 
 
+@pytest.mark.parametrize("e1_rate", ["now", "ahead"])
 @pytest.mark.parametrize("train_first", [True, False])
 @pytest.mark.parametrize("e2_sign", ["consistent", "paper"])
-def test_joint_kernel_matches_the_oracle_on_random_inputs(train_first, e2_sign):
+def test_joint_kernel_matches_the_oracle_on_random_inputs(train_first, e2_sign, e1_rate):
     rng = np.random.default_rng(10)
-    c = DNBS(arm(), params(train_first=train_first, e2_sign=e2_sign), T)
+    c = DNBS(arm(), params(train_first=train_first, e2_sign=e2_sign, e1_rate=e1_rate), T)
+    ahead = e1_rate == "ahead"
     sign = 1.0 if e2_sign == "consistent" else -1.0
-    for _ in range(30):
-        c.reset()
+    for trial in range(30):
+        if trial % 3 == 0:   # otherwise carry on: the error-rate memory holds the last tick's error
+            c.reset()
         i = int(rng.integers(2))
         net1, net2 = oracle_nets(c, i)
-        x1, x2, x1d, ahead = rng.normal(0, 1.5, 4)
+        x1, x2, x1d, x1d_ahead = rng.normal(0, 1.5, 4)
         args = (c.alpha, c.u)
         slices = []
         for bank in args:
             n = bank.L[i]
-            slices += [bank.W[i, :n], bank.P[i, :n, :n], bank.E[i, :n], bank.C[i], bank.hyper[i],
-                       bank.Z[i], bank.T[i], bank.S[i, :n], bank.K[i, :n]]
-        u = dnbs_joint_step(x1, x2, x1d, ahead, sign, train_first, *slices)
-        u_ref = ref_impl.joint_step(net1, net2, x1, x2, x1d, ahead, sign, train_first)
+            slices += [bank.W[i, :n], bank.P[i, :n, :n], bank.E[i, :n], bank.X[i], bank.hyper[i], bank.N[i, :, :n]]
+        u = dnbs_joint_step(x1, x2, x1d, x1d_ahead, sign, train_first, ahead, *slices)
+        u_ref = ref_impl.joint_step(net1, net2, x1, x2, x1d, x1d_ahead, sign, train_first, ahead)
         assert u == pytest.approx(u_ref, rel=1e-12, abs=1e-12)
         np.testing.assert_allclose(slices[0], net1.w, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(slices[9], net2.w, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(slices[6], net2.w, rtol=1e-12, atol=1e-12)
 
 
-def test_controller_matches_the_oracle_over_many_steps():
+@pytest.mark.parametrize("e1_rate", ["now", "ahead"])
+def test_controller_matches_the_oracle_over_many_steps(e1_rate):
     rng = np.random.default_rng(11)
-    c = DNBS(arm(), params(), T)
-    nets = [oracle_nets(c, i) for i in range(2)]
+    c = DNBS(arm(), params(e1_rate=e1_rate), T)
+    reference = ref_impl.ReferenceDNBS(c)
+    nets = reference.nets
     tau = np.zeros(2)
     for _ in range(500):
         q, dq, ref = random_inputs(rng, 2)
         c.step(q, dq, ref, tau)
-        for i, (net1, net2) in enumerate(nets):
-            u_ref = ref_impl.joint_step(net1, net2, q[i], dq[i], ref[i, REF_Q], ref[i, REF_AHEAD])
-            assert tau[i] == pytest.approx(u_ref, rel=1e-11, abs=1e-12)
+        # rounding grows over 500 ticks (error_rate differences it): 1e-9 here, 1e-12 per tick above
+        np.testing.assert_allclose(tau, reference.step(q, dq, ref), rtol=1e-9, atol=1e-12)
     state = c.state_dict()
     for i, (net1, net2) in enumerate(nets):
-        np.testing.assert_allclose(state[f"joint{i}.w1"], net1.w, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(state[f"joint{i}.P2"], net2.P, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(state[f"joint{i}.w1"], net1.w, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(state[f"joint{i}.P2"], net2.P, rtol=1e-9, atol=1e-12)
+        assert state[f"joint{i}.m2"][0] == pytest.approx(net2.last_error, rel=1e-9, abs=1e-12)
+        assert state[f"joint{i}.m2"][1] == net2.saturated
 
 
 def test_a_joints_torque_ignores_the_other_joints():
@@ -230,6 +237,100 @@ def test_paper_profile_torque_stays_small_for_20_seconds():
     assert np.abs(torques).max() < 1.0
 
 
-@pytest.mark.parametrize("name", ["dnbs.yaml", "dnbs_paper.yaml"])
+def test_error_rate_adds_the_errors_change_to_the_training_error():
+    # constant node only, R << P: the output moves by eta g (e + tau/T (e - e_prev)) a tick
+    alone = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, error_gain=2.0,
+                    exponents=((0, 0),), error_rate=0.01)
+    u_net = Network(p0=1.0, q=0.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0, 0),))
+    c = DNBS(arm(1), Params(joints=(JointNetworks(alone, u_net),)), T)
+    ref = np.zeros((1, REF_WIDTH))
+    alphas = []
+    for x1 in (-0.1, -0.1, -0.3):            # e1 = 0.1, 0.1, 0.3
+        c.step(np.array([x1]), np.zeros(1), ref, np.zeros(1))
+        alphas.append(c.alpha.W[0, 0])
+    steps = np.diff([0.0] + alphas)
+    np.testing.assert_allclose(steps, [2 * (0.1 + 4 * 0.1), 2 * 0.1, 2 * (0.3 + 4 * 0.2)], rtol=1e-9)
+
+
+def integrator_joint(**u_kw):
+    """One joint whose networks are constant nodes only, R << P: each is an integrator of gain g."""
+    alpha = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, error_gain=1.0, exponents=((0, 0),))
+    u_net = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, error_gain=1.0, exponents=((0, 0, 0),),
+                    **u_kw)
+    return DNBS(arm(1), Params(joints=(JointNetworks(alpha, u_net),)), T)
+
+
+def test_output_limit_clips_the_torque_and_stops_its_training_outwards():
+    c = integrator_joint(output_limit=2.0)
+    ref, tau = np.zeros((1, REF_WIDTH)), np.zeros(1)
+    for _ in range(10):                      # x2 far below alpha: e2 > 0 pushes u up every tick
+        c.step(np.zeros(1), np.array([-1.0]), ref, tau)
+    assert tau[0] == 2.0
+    assert c.u.W[0, 0] < 3.0                 # stopped near the limit, not 10 ticks of +1 on top of it
+    c.step(np.zeros(1), np.array([5.0]), ref, tau)   # the error turns: u comes back at once
+    assert tau[0] < 2.0
+
+
+def test_a_saturated_torque_stops_alphas_training_in_the_same_direction():
+    c = integrator_joint(output_limit=0.5)
+    ref, tau = np.zeros((1, REF_WIDTH)), np.zeros(1)
+    ref[0, REF_Q] = ref[0, REF_AHEAD] = 1.0  # e1 = 1 pushes alpha up, alpha pushes u up
+    for _ in range(5):
+        c.step(np.zeros(1), np.zeros(1), ref, tau)
+    assert tau[0] == 0.5
+    alpha = c.alpha.W[0, 0]
+    c.step(np.zeros(1), np.zeros(1), ref, tau)
+    assert c.alpha.W[0, 0] == alpha
+
+
+def test_error_limit_bounds_one_ticks_update():
+    c = integrator_joint()
+    c = DNBS(arm(1), replace(c.params, joints=(replace(c.params.joints[0], alpha=replace(
+        c.params.joints[0].alpha, error_limit=0.01)),)), T)
+    ref = np.zeros((1, REF_WIDTH))
+    ref[0, REF_Q] = 0.5                      # a set-point step of 0.5 rad
+    c.step(np.zeros(1), np.zeros(1), ref, np.zeros(1))
+    assert c.alpha.W[0, 0] == pytest.approx(0.01)
+
+
+def test_q_terms_sets_q_on_every_node_but_the_constant():
+    p = params()
+    nets = replace(p.joints[0], u=replace(p.joints[0].u, q=0.5, q_terms=1e-4))
+    c = DNBS(arm(), replace(p, joints=(nets, p.joints[1])), T)
+    np.testing.assert_array_equal(c.u.Q[0, :10], [0.5] + [1e-4] * 9)
+    np.testing.assert_array_equal(c.u.Q[1, :6], [p.joints[1].u.q] * 6)   # q_terms unset: q everywhere
+
+
+def test_e1_rate_ahead_differences_the_look_ahead_error():
+    alpha = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0),), error_rate=T)
+    u_net = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0, 0),))
+    c = DNBS(arm(1), Params(joints=(JointNetworks(alpha, u_net),), e1_rate="ahead"), T)
+    ref = np.zeros((1, REF_WIDTH))
+    ref[0, REF_AHEAD] = 0.2                  # x1d(k) = x1 = 0: e1 = 0, the look-ahead error 0.2
+    c.step(np.zeros(1), np.zeros(1), ref, np.zeros(1))
+    assert c.alpha.W[0, 0] == pytest.approx(0.2)   # e1 + (tau / T)(0.2 - 0) = 0.2
+
+
+def test_offset_centres_the_input_inside_tanh():
+    a = DNBS(arm(), params(), T)
+    p = params()
+    shifted = replace(p.joints[0], alpha=replace(p.joints[0].alpha, offset=(0.0, 0.0)))
+    b = DNBS(arm(), replace(p, joints=(shifted, p.joints[1])), T)
+    q, dq, ref = np.array([0.3, 0.0]), np.zeros(2), np.zeros((2, REF_WIDTH))
+    ref[0, REF_AHEAD] = -0.2
+    a.step(q, dq, ref, np.zeros(2))
+    b.step(q, dq, ref, np.zeros(2))
+    np.testing.assert_allclose(a.alpha.S[0, 1:3], [0.0, 0.0], atol=1e-15)   # tanh(c (z - o)) at z = o
+    assert np.abs(b.alpha.S[0, 1:3]).min() > 0.1
+
+
+def test_wrong_offset_length_names_the_network():
+    p = params()
+    bad = replace(p.joints[1], u=replace(p.joints[1].u, offset=(1.0,)))
+    with pytest.raises(ConfigError, match=r"controller\.joints\[1\]\.u\.offset: 1 values given"):
+        DNBS(arm(), replace(p, joints=(p.joints[0], bad)), T)
+
+
+@pytest.mark.parametrize("name", ["dnbs.yaml", "dnbs_paper.yaml", "dnbs_pelican.yaml", "dnbs_bus.yaml"])
 def test_profile_builds_against_the_schema(name):
     assert len(profile(name).joints) == 2

@@ -9,8 +9,11 @@ online by one EKF each (rtctl.ekf).  Per joint, per tick k (eqs. 24-26):
     e1 = x1d(k) - x1(k)                                  trains network 1
     e2 = alpha - x2(k)  (or the paper's x2 - alpha)      trains network 2
 
-each error times an error gain (its network's output units per error unit)
-before the EKF (eqs. 14-16).  By default a network is trained on the tick's
+each error (clipped to an optional error limit, plus an optional rate term
+tau de/dt; for alpha optionally the rate of the look-ahead error
+x1d(k+2) - x1(k)) times an error gain (its network's output units per error
+unit) before the EKF (eqs. 14-16).  Outputs may be clipped to a limit, with
+no training outwards while there (anti-windup).  By default a network is trained on the tick's
 error before its output is computed; ``train_first: false`` computes the
 outputs from w(k) and trains after, the most literal reading of eq. 14.
 :func:`dnbs_joint_step` is one joint's whole law and sees nothing of the
@@ -35,7 +38,10 @@ E2_SIGNS = {"consistent": 1.0, "paper": -1.0}
 """e2 = sign * (alpha - x2): "consistent" trains u to raise x2 towards alpha;
 "paper" is eq. 26 as printed, x2 - alpha, which trains it the other way."""
 
-HYPER_Q, HYPER_R, HYPER_ETA, HYPER_GAIN = 0, 1, 2, 3
+HYPER_Q, HYPER_R, HYPER_ETA, HYPER_GAIN, HYPER_RATE, HYPER_LIMIT, HYPER_OUT = range(7)
+HYPER_LAST, HYPER_SAT = 7, 8          # state: last error, output saturation last tick (-1, 0, 1)
+IN_SCALE, IN_OFFSET, IN_Z, IN_TANH = 0, 1, 2, 3
+NODE_S, NODE_K, NODE_Q = 0, 1, 2
 ALPHA_INPUTS, U_INPUTS = 2, 3
 
 
@@ -58,8 +64,27 @@ class Network:
         None, doc="explicit term set, one row of exponents per node (one per input); overrides terms",
         ge=0, min_len=1)
     scale: tuple[float, ...] | None = param(
-        None, doc="per-input scale c_j in tanh(c_j z_j); none: 1 for every input, as in the paper",
+        None, doc="per-input scale c_j in tanh(c_j (z_j - o_j)); none: 1 for every input, as in the paper",
         unit="1/input unit", gt=0)
+    offset: tuple[float, ...] | None = param(
+        None, doc="per-input offset o_j in tanh(c_j (z_j - o_j)), the centre of the input's range; "
+                  "none: 0 for every input, as in the paper", unit="input unit")
+    q_terms: float | None = param(None, doc="Q for the nodes other than the constant one: how fast the "
+                                            "high-order terms' weights may drift (the constant node's, q, "
+                                            "carries the integral action); none: q for every node, as in "
+                                            "the paper", ge=0)
+    error_rate: float = param(0.0, doc="tau: the EKF is trained on e(k) + tau (e(k) - e(k-1)) / T instead of "
+                                       "e(k) (a filtered error, which gives the loop its damping; "
+                                       "0 = the paper's e(k)); typically 0.01-0.2 s", unit="s", ge=0, le=1.0)
+    error_limit: float | None = param(
+        None, doc="clip the training error (and what its rate term differences) to +-limit (alpha: rad, "
+                  "u: rad/s), bounding the updates after a set-point step; none: unclipped, as in the paper",
+        unit="error unit", gt=0)
+    output_limit: float | None = param(
+        None, doc="clip the output to +-limit (u: the joint's torque limit, Nm; alpha: a speed, rad/s) and "
+                  "do not train it further outwards while it is there (anti-windup: for u, alpha's training "
+                  "also stops in the direction that would push u further); none: unbounded, as in the paper",
+        unit="output unit", gt=0)
 
 
 @dataclass(frozen=True)
@@ -79,63 +104,116 @@ class Params:
     train_first: bool = param(True, doc="train on the tick's errors before computing alpha and u "
                                         "(false: outputs use w(k), as eq. 14 reads most literally)")
     seed: int = param(0, doc="seed of the random initial weights", ge=0)
+    e1_rate: str = param("now", choices=("now", "ahead"),
+                         doc="what alpha's error_rate term differences: 'now' e1 = x1d(k) - x1(k) itself, "
+                             "'ahead' the look-ahead error x1d(k+2) - x1(k) (the signal alpha is built on, "
+                             "eq. 25), whose sum carries the reference's velocity")
 
 
 @njit(cache=True)
-def _train(w, P, S, e, hyper, K):
-    """Eqs. 14-16 with H = S; the error enters in the network's output units."""
-    ekf_update(w, P, S, hyper[HYPER_GAIN] * e, hyper[HYPER_Q], hyper[HYPER_R], hyper[HYPER_ETA], K)
+def _train(w, P, S, e, rate_of, hyper, K, Q, blocked):
+    """Eqs. 14-16 with H = S on the filtered error e + (tau / T) (r(k) - r(k-1)),
+    e and r first clipped to +-error_limit, in the network's output units.
+
+    r = ``rate_of`` is e itself or, for alpha with ``e1_rate: ahead``, the
+    look-ahead error; ``hyper[HYPER_LAST]`` holds r(k-1) and is updated here.
+    No update if ``blocked`` (-1, 0, 1) has the filtered error's sign: the
+    output is saturated that way (anti-windup).
+    """
+    limit = hyper[HYPER_LIMIT]
+    e = min(max(e, -limit), limit)
+    rate_of = min(max(rate_of, -limit), limit)
+    filtered = e + hyper[HYPER_RATE] * (rate_of - hyper[HYPER_LAST])
+    hyper[HYPER_LAST] = rate_of
+    if blocked * filtered > 0.0:
+        return
+    ekf_update(w, P, S, hyper[HYPER_GAIN] * filtered, Q, hyper[HYPER_R], hyper[HYPER_ETA], K)
 
 
 @njit(cache=True)
-def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first,
-                    w1, P1, E1, scale1, hyper1, z1, t1, S1, K1,
-                    w2, P2, E2, scale2, hyper2, z2, t2, S2, K2):
+def _features(X, E, S):
+    """S = S(z) of the raw inputs in X[IN_Z]: centred on X[IN_OFFSET], scaled by X[IN_SCALE]."""
+    z = X[IN_Z]
+    for j in range(z.shape[0]):
+        z[j] -= X[IN_OFFSET, j]
+    honn_features(z, X[IN_SCALE], E, X[IN_TANH], S)       # eqs. 3-4
+
+
+@njit(cache=True)
+def _saturation(y, limit):
+    """-1, 0 or 1: the side on which y is at or beyond +-limit."""
+    if y >= limit:
+        return 1.0
+    if y <= -limit:
+        return -1.0
+    return 0.0
+
+
+@njit(cache=True)
+def _clip(y, limit):
+    return min(max(y, -limit), limit)
+
+
+@njit(cache=True)
+def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
+                    w1, P1, E1, X1, Y1, N1, w2, P2, E2, X2, Y2, N2):
     """Joint i's torque from joint i's scalars and its own networks only.
 
-    w, P are updated in place (eq. 14, 16); z, t, S, K are scratch; on return
-    S holds H = S(z) and K the Kalman gain of each network.  With
-    ``train_first`` the tick's errors train the weights before they are used,
-    so alpha and u already respond to e1(k), e2(k); otherwise the outputs use
-    w(k) and the update makes w(k+1) for the next tick.
+    Per network: w, P are updated in place (eq. 14, 16); X (4, p) holds the
+    input scales and offsets and scratch for z and tanh; Y the
+    hyperparameters and the last error (updated); N (3, L) per node: rows
+    S and K are scratch, on return H = S(z) and the Kalman gain, row Q is
+    Q's diagonal.  With ``train_first`` the
+    tick's errors train the weights before they are used, so alpha and u
+    already respond to e1(k), e2(k); otherwise the outputs use w(k) and the
+    update makes w(k+1) for the next tick.
     """
-    z1[0] = x1
-    z1[1] = x1d_ahead
-    honn_features(z1, scale1, E1, t1, S1)                # eq. 25
+    S1, K1, Q1, S2, K2, Q2 = N1[NODE_S], N1[NODE_K], N1[NODE_Q], N2[NODE_S], N2[NODE_K], N2[NODE_Q]
+    X1[IN_Z, 0] = x1
+    X1[IN_Z, 1] = x1d_ahead
+    _features(X1, E1, S1)                                # eq. 25
     e1 = x1d - x1                                        # eq. 26
+    r1 = x1d_ahead - x1 if rate_ahead else e1            # what e1's rate term differences
+    # anti-windup: u saturated last tick (or alpha itself) blocks alpha outwards
+    block1 = Y2[HYPER_SAT] if Y2[HYPER_SAT] != 0.0 else _saturation(honn_output(w1, S1), Y1[HYPER_OUT])
     if train_first:
-        _train(w1, P1, S1, e1, hyper1, K1)
-    alpha = honn_output(w1, S1)                          # eq. 24
-    z2[0] = x1
-    z2[1] = x2
-    z2[2] = alpha
-    honn_features(z2, scale2, E2, t2, S2)                # eq. 25
+        _train(w1, P1, S1, e1, r1, Y1, K1, Q1, block1)
+    alpha = _clip(honn_output(w1, S1), Y1[HYPER_OUT])    # eq. 24
+    X2[IN_Z, 0] = x1
+    X2[IN_Z, 1] = x2
+    X2[IN_Z, 2] = alpha
+    _features(X2, E2, S2)                                # eq. 25
     e2 = e2_sign * (alpha - x2)                          # eq. 26, sign per E2_SIGNS
+    block2 = _saturation(honn_output(w2, S2), Y2[HYPER_OUT])
     if train_first:
-        _train(w2, P2, S2, e2, hyper2, K2)
-    u = honn_output(w2, S2)                              # eq. 24
+        _train(w2, P2, S2, e2, e2, Y2, K2, Q2, block2)
+    u = _clip(honn_output(w2, S2), Y2[HYPER_OUT])        # eq. 24
     if not train_first:
-        _train(w1, P1, S1, e1, hyper1, K1)
-        _train(w2, P2, S2, e2, hyper2, K2)
+        _train(w1, P1, S1, e1, r1, Y1, K1, Q1, block1)
+        _train(w2, P2, S2, e2, e2, Y2, K2, Q2, block2)
+    Y2[HYPER_SAT] = _saturation(u, Y2[HYPER_OUT])
     return u
 
 
 @njit(cache=True)
-def dnbs_step(q, dq, ref, tau, e2_sign, train_first, L1, W1, P1, E1, C1, Y1, Z1, T1, S1, K1,
-              L2, W2, P2, E2, C2, Y2, Z2, T2, S2, K2):
+def dnbs_step(q, dq, ref, tau, e2_sign, train_first, rate_ahead,
+              L1, W1, P1, E1, X1, Y1, N1, L2, W2, P2, E2, X2, Y2, N2):
     """Every joint's torque: one dnbs_joint_step per joint, on its own slices.
 
     Network banks are padded to the largest term set: joint i's network 1
-    is W1[i, :L1[i]], P1[i, :L1[i], :L1[i]], E1[i, :L1[i]] and so on; C holds
-    the tanh scales, Y the hyperparameters [Q, R, eta, error gain].
+    is W1[i, :L1[i]], P1[i, :L1[i], :L1[i]], E1[i, :L1[i]], X1[i] (inputs:
+    scale, offset, z, tanh), Y1[i] (hyperparameters [Q, R, eta, error gain,
+    error rate / T, error limit, output limit], the last error and the
+    output's saturation), N1[i, :, :L1[i]] (S, K and Q's diagonal per node);
+    the same for network 2.
     """
     for i in range(q.shape[0]):
         a = L1[i]
         b = L2[i]
         tau[i] = dnbs_joint_step(
-            q[i], dq[i], ref[i, REF_Q], ref[i, REF_AHEAD], e2_sign, train_first,
-            W1[i, :a], P1[i, :a, :a], E1[i, :a], C1[i], Y1[i], Z1[i], T1[i], S1[i, :a], K1[i, :a],
-            W2[i, :b], P2[i, :b, :b], E2[i, :b], C2[i], Y2[i], Z2[i], T2[i], S2[i, :b], K2[i, :b])
+            q[i], dq[i], ref[i, REF_Q], ref[i, REF_AHEAD], e2_sign, train_first, rate_ahead,
+            W1[i, :a], P1[i, :a, :a], E1[i, :a], X1[i], Y1[i], N1[i, :, :a],
+            W2[i, :b], P2[i, :b, :b], E2[i, :b], X2[i], Y2[i], N2[i, :, :b])
 
 
 @njit(cache=True)
@@ -164,18 +242,27 @@ def network_exponents(net: Network, n_inputs: int, key: str) -> np.ndarray:
 
 def network_scale(net: Network, n_inputs: int, key: str) -> np.ndarray:
     """The per-input tanh scales c_j of a network's config."""
-    if net.scale is None:
-        return np.ones(n_inputs)
-    if len(net.scale) != n_inputs:
-        raise ConfigError(f"{key}.scale: {len(net.scale)} values given, the network has {n_inputs} inputs")
-    return np.array(net.scale, dtype=float)
+    return _per_input(net.scale, 1.0, n_inputs, key + ".scale")
+
+
+def network_offset(net: Network, n_inputs: int, key: str) -> np.ndarray:
+    """The per-input offsets o_j of a network's config."""
+    return _per_input(net.offset, 0.0, n_inputs, key + ".offset")
+
+
+def _per_input(values, default: float, n_inputs: int, key: str) -> np.ndarray:
+    if values is None:
+        return np.full(n_inputs, default)
+    if len(values) != n_inputs:
+        raise ConfigError(f"{key}: {len(values)} values given, the network has {n_inputs} inputs")
+    return np.array(values, dtype=float)
 
 
 class _Bank:
     """One network per joint (all the alpha networks, or all the u networks),
     padded to the largest term set so every array is allocated once."""
 
-    def __init__(self, nets: list[Network], n_inputs: int, keys: list[str]):
+    def __init__(self, nets: list[Network], n_inputs: int, keys: list[str], period: float):
         exps = [network_exponents(net, n_inputs, key) for net, key in zip(nets, keys)]
         n, lmax = len(nets), max(e.shape[0] for e in exps)
         self.nets = nets
@@ -183,21 +270,32 @@ class _Bank:
         self.E = np.zeros((n, lmax, n_inputs), dtype=np.int64)
         for i, e in enumerate(exps):
             self.E[i, :e.shape[0]] = e
-        self.C = np.array([network_scale(net, n_inputs, key) for net, key in zip(nets, keys)])
-        self.hyper = np.array([[net.q, net.r, net.eta, net.error_gain] for net in nets])
+        # packed so that a tick passes few arrays (call overhead); the names are views
+        self.X = np.zeros((n, 4, n_inputs))
+        self.X[:, IN_SCALE] = [network_scale(net, n_inputs, key) for net, key in zip(nets, keys)]
+        self.X[:, IN_OFFSET] = [network_offset(net, n_inputs, key) for net, key in zip(nets, keys)]
+        self.C, self.O, self.Z, self.T = (self.X[:, k] for k in (IN_SCALE, IN_OFFSET, IN_Z, IN_TANH))
+        self.hyper = np.array([[net.q, net.r, net.eta, net.error_gain, net.error_rate / period,
+                                np.inf if net.error_limit is None else net.error_limit,
+                                np.inf if net.output_limit is None else net.output_limit, 0.0, 0.0] for net in nets])
+        self.last = self.hyper[:, HYPER_LAST:HYPER_LAST + 1]
         self.W = np.zeros((n, lmax))
         self.P = np.zeros((n, lmax, lmax))
         self.W0 = np.zeros((n, lmax))
-        self.Z = np.zeros((n, n_inputs))
-        self.T = np.zeros((n, n_inputs))
-        self.S = np.zeros((n, lmax))
-        self.K = np.zeros((n, lmax))
+        self.N = np.zeros((n, 3, lmax))
+        self.S, self.K, self.Q = self.N[:, NODE_S], self.N[:, NODE_K], self.N[:, NODE_Q]
+        for i, net in enumerate(nets):   # Q's diagonal: q on the constant node, q_terms elsewhere
+            constant = self.E[i, :self.L[i]].sum(axis=1) == 0
+            q_terms = net.q if net.q_terms is None else net.q_terms
+            self.Q[i, :self.L[i]] = np.where(constant, net.q, q_terms)
 
     def args(self):
-        return self.L, self.W, self.P, self.E, self.C, self.hyper, self.Z, self.T, self.S, self.K
+        return self.L, self.W, self.P, self.E, self.X, self.hyper, self.N
 
     def reset(self) -> None:
         self.W[:] = self.W0
+        self.last[:] = 0.0    # at rest on the reference: no error before tick 0
+        self.hyper[:, HYPER_SAT] = 0.0
         self.P[:] = 0.0
         for i, net in enumerate(self.nets):
             self.P[i, :self.L[i], :self.L[i]] = net.p0 * np.eye(self.L[i])  # P(0) diagonal
@@ -224,11 +322,12 @@ class DNBS(Controller):
             raise ConfigError(f"controller.joints: {len(params.joints)} values given, "
                               f"the robot has {self.n_joints} joints")
         keys = [f"controller.joints[{i}]" for i in range(self.n_joints)]
-        self.alpha = _Bank([j.alpha for j in params.joints], ALPHA_INPUTS, [k + ".alpha" for k in keys])
-        self.u = _Bank([j.u for j in params.joints], U_INPUTS, [k + ".u" for k in keys])
+        self.alpha = _Bank([j.alpha for j in params.joints], ALPHA_INPUTS, [k + ".alpha" for k in keys], period)
+        self.u = _Bank([j.u for j in params.joints], U_INPUTS, [k + ".u" for k in keys], period)
         self._e2_sign = E2_SIGNS[params.e2_sign]
         self._draw_initial_weights(params.seed)
-        self._args = (self._e2_sign, params.train_first) + self.alpha.args() + self.u.args()
+        self._args = ((self._e2_sign, params.train_first, params.e1_rate == "ahead")
+                      + self.alpha.args() + self.u.args())
         self.reset()
 
     def _draw_initial_weights(self, seed: int) -> None:
@@ -254,10 +353,13 @@ class DNBS(Controller):
                 n = bank.L[i]
                 out[f"joint{i}.w{tag}"] = bank.W[i, :n].copy()
                 out[f"joint{i}.P{tag}"] = bank.P[i, :n, :n].copy()
+                out[f"joint{i}.m{tag}"] = bank.hyper[i, HYPER_LAST:].copy()   # last error, saturation
         return out
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
-        """Restore w1, P1, w2, P2 of every joint; ConfigError on a missing key or wrong shape."""
+        """Restore w1, P1, w2, P2 of every joint (and m1, m2, each network's last
+        error and saturation, zero if absent); ConfigError on a missing key or wrong shape."""
+        state = {f"joint{i}.m{tag}": np.zeros(2) for i in range(self.n_joints) for tag in "12"} | dict(state)
         for key, current in self.state_dict().items():
             if key not in state:
                 raise ConfigError(f"dnbs state: {key} missing")
@@ -269,6 +371,7 @@ class DNBS(Controller):
                 n = bank.L[i]
                 bank.W[i, :n] = state[f"joint{i}.w{tag}"]
                 bank.P[i, :n, :n] = state[f"joint{i}.P{tag}"]
+                bank.hyper[i, HYPER_LAST:] = state[f"joint{i}.m{tag}"]
 
     def is_finite(self) -> bool:
         return _all_finite(self.alpha.W, self.alpha.P, self.u.W, self.u.P)
