@@ -154,7 +154,7 @@ class Loop:
             timing.add(clock.latency * 1e6, (end - start) * 1e6,
                        None if previous is None else (start - previous) * 1e6)
             previous = start
-            if self.state == RUNNING:
+            if clock.realtime and self.state == RUNNING:    # simulated time is never late
                 self._on_fault(wd.check_deadline(k, k * self.period, clock.late(k), skipped))
             self._record(k, clock.latency * 1e6, (end - start) * 1e6)
             self.ticks += 1
