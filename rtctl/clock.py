@@ -4,7 +4,9 @@
 later one when whole periods have already passed (they are skipped, never
 run in a burst to catch up).  Tick k is scheduled at ``start + k T`` and its
 deadline is ``start + (k + 1) T``: absolute, so lateness never accumulates as
-drift.  After ``wait``, ``latency`` is how late (s) the returned tick started.
+drift.  After ``wait``, ``latency`` is how late (s) the loop woke after the
+start of the tick it waited for, skipped periods included (what cyclictest
+calls latency).
 """
 from __future__ import annotations
 
@@ -67,9 +69,8 @@ class RealtimeClock:
         if self.spin_margin > 0.0:
             while self._monotonic() < start:
                 pass
-        lateness = self._monotonic() - start
-        missed = int(lateness // self.period) if lateness >= self.period else 0
-        self.latency = lateness - missed * self.period
+        self.latency = self._monotonic() - start
+        missed = int(self.latency // self.period) if self.latency >= self.period else 0
         return k + missed
 
     def late(self, k: int) -> bool:

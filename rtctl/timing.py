@@ -5,7 +5,8 @@ wide bins) by one Numba call per tick, so a run of any length costs the same
 memory and the summary's percentiles are within a bin (2 %) of exact; the
 maximum is exact.
 
-  wake_us     how late tick k started after its scheduled start (real time only)
+  wake_us     how late the loop woke after the start of the tick it waited for,
+              skipped periods included (real time only; cyclictest's latency)
   compute_us  from the tick's start to its end (read, control, write, record)
   period_us   from the previous tick's start to this one's
 """

@@ -50,8 +50,8 @@ def test_lateness_of_one_tick_does_not_shift_the_next_deadline():
 def test_whole_missed_periods_are_reported_for_skipping():
     c, fake = clock()
     fake.now += 3.5 * T                    # tick 0 ran for 3.5 periods
-    assert c.wait(1) == 3                  # ticks 1 and 2 are gone; tick 3 is 0.5 T late
-    assert c.latency == pytest.approx(0.5 * T)
+    assert c.wait(1) == 3                  # ticks 1 and 2 are gone; tick 3 runs 0.5 T late
+    assert c.latency == pytest.approx(2.5 * T)   # woke 2.5 T after tick 1 should have started
     assert fake.sleeps == []
 
 
