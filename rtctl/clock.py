@@ -31,9 +31,6 @@ class SimulatedClock:
     def now(self) -> float:
         return time.perf_counter()
 
-    def late(self, k: int) -> bool:
-        return False
-
 
 class RealtimeClock:
     """Absolute deadlines on the monotonic clock.

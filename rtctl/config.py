@@ -157,29 +157,29 @@ def _construct(node, path: tuple, file: Path, src: _Source, loader) -> Any:
     return loader.construct_object(node, deep=True)
 
 
-def _resolve_files(tree: Any, path: tuple, file: Path) -> None:
+def _resolve_files(tree: Any, file: Path) -> None:
     """Make every value under a key named ``file`` absolute, relative to ``file``'s folder."""
     if isinstance(tree, dict):
         for key, value in tree.items():
             if key == "file" and isinstance(value, str) and value:
                 tree[key] = str((file.parent / value).resolve())
             else:
-                _resolve_files(value, path + (key,), file)
+                _resolve_files(value, file)
     elif isinstance(tree, list):
-        for i, value in enumerate(tree):
-            _resolve_files(value, path + (i,), file)
+        for value in tree:
+            _resolve_files(value, file)
 
 
 def _compose(path: Path, src: _Source) -> dict:
     tree = _read_yaml(path, (), src)
     if not isinstance(tree, dict):
         raise ConfigError(f"{path}:1: a run file must be a mapping of sections ({', '.join(SECTIONS)})")
-    _resolve_files(tree, (), path)
+    _resolve_files(tree, path)
     for section, value in list(tree.items()):
         if isinstance(value, str) and section in SECTIONS:
             included = path.parent / value
             tree[section] = _read_yaml(included, (section,), src)
-            _resolve_files(tree[section], (section,), included)
+            _resolve_files(tree[section], included)
     return tree
 
 
@@ -203,7 +203,7 @@ def _apply_override(tree: dict, text: str, src: _Source) -> None:
         # --set controller=config/controllers/pid.yaml swaps a whole section for a file's
         included = Path(value)
         tree[path[0]] = _read_yaml(included, path, src)
-        _resolve_files(tree[path[0]], path, included)
+        _resolve_files(tree[path[0]], included)
         return
     node: Any = tree
     for depth, part in enumerate(path[:-1]):

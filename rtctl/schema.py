@@ -186,14 +186,3 @@ def _kind(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "a list"
     return f"{type(value).__name__} {value!r}"
-
-
-def describe(cls: type, prefix: str = "") -> list[str]:
-    """One line per key of ``cls``: path, default, unit and description (for docs)."""
-    lines = []
-    for f in dataclasses.fields(cls):
-        default = "required" if f.default is _MISSING and f.default_factory is _MISSING else (
-            repr(f.default) if f.default is not _MISSING else repr(f.default_factory()))
-        unit = f" [{f.metadata.get('unit')}]" if f.metadata.get("unit") else ""
-        lines.append(f"{prefix}{f.name}: {default}{unit}  {f.metadata.get('doc', '')}")
-    return lines

@@ -12,12 +12,12 @@ import os
 import socket
 
 from rtctl.errors import RtctlError
+from rtctl.loop import STATE_NAMES
 from rtctl.results import json_safe
 
 
 def snapshot(loop, started_at: float, now: float) -> dict:
     """What the loop looks like now, read without stopping it (values may be a tick apart)."""
-    from rtctl.loop import STATE_NAMES
     meas, ref, tau = loop.meas, loop.ref, loop.driver.applied
     fault = loop.fault.as_dict() if loop.fault else None
     return {
