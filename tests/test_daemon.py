@@ -31,17 +31,20 @@ class NotifyListener:
         self.path = path
         self.messages: list[str] = []
 
-    def wait_for(self, prefix: str, timeout: float) -> str:
+    def wait_for(self, prefix: str, timeout: float, proc: subprocess.Popen) -> str:
+        """The first message starting with ``prefix``; fails at once if the daemon has exited."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             for m in self.messages:
                 if m.startswith(prefix):
                     return m
-            self.sock.settimeout(max(0.01, deadline - time.monotonic()))
+            if proc.poll() is not None:
+                raise AssertionError(f"the daemon exited ({proc.returncode}): {proc.stderr.read()}")
+            self.sock.settimeout(0.2)
             try:
                 self.messages.append(self.sock.recv(4096).decode())
             except socket.timeout:
-                break
+                pass
         raise AssertionError(f"no {prefix!r} within {timeout} s; got {self.messages}")
 
     def drain(self, seconds: float) -> None:
@@ -69,7 +72,7 @@ def start_daemon(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, NotifyL
 def test_sigterm_ramps_down_flushes_and_exits_0_with_the_notify_protocol_spoken(tmp_path):
     proc, notify = start_daemon(tmp_path)
     try:
-        notify.wait_for("READY=1", timeout=120)          # only after warm-up and enabling the drives
+        notify.wait_for("READY=1", 120, proc)           # only after warm-up and enabling the drives
         notify.drain(0.6)
         assert sum(m == "WATCHDOG=1" for m in notify.messages) >= 2
         assert any(m.startswith("STATUS=") for m in notify.messages)
@@ -97,7 +100,7 @@ def test_sigterm_ramps_down_flushes_and_exits_0_with_the_notify_protocol_spoken(
 def test_sigkill_loses_nothing_already_flushed(tmp_path):
     proc, notify = start_daemon(tmp_path)
     try:
-        notify.wait_for("READY=1", timeout=120)
+        notify.wait_for("READY=1", 120, proc)
         time.sleep(1.0)                                  # 400 ticks: several blocks of 50 flushed
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
