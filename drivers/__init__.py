@@ -13,6 +13,7 @@ from rtctl.errors import BackendUnavailable, ConfigError
 BACKENDS = {
     "pymunk": "drivers.pymunk_plant:PymunkPlant",
     "analytic": "drivers.analytic_plant:AnalyticPlant",
+    "can_servo": "drivers.can_servo:CanServo",
 }
 
 

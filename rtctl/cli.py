@@ -63,6 +63,10 @@ def _parser() -> argparse.ArgumentParser:
     status.add_argument("--socket", required=True, metavar="PATH", help="the daemon's status.socket")
     status.add_argument("--json", action="store_true", help="print the raw JSON snapshot")
 
+    emulate = sub.add_parser("emulate", help="run the CiA 402 drive emulator of a can_servo run file until "
+                                             "SIGTERM/SIGINT")
+    _add_config_args(emulate, optional=False)
+
     bench = sub.add_parser("bench", help="measure controller, plant, tick and run speed")
     bench.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
@@ -158,6 +162,15 @@ def cmd_status(args) -> int:
     return 0
 
 
+def cmd_emulate(args) -> int:
+    from drivers.cia402_emulator import serve_until_signalled
+    path, cfg = _load(args)
+    if cfg.driver.name != "can_servo":
+        raise RtctlError(f"{path}: driver.backend is {cfg.driver.name!r}; rtctl emulate needs a can_servo run file")
+    return serve_until_signalled(cfg, lambda message: print(f"rtctl emulate: {message}", file=sys.stderr,
+                                                             flush=True))
+
+
 def cmd_bench(args) -> int:
     from rtctl import bench
     return bench.main(args)
@@ -167,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         commands = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "tune": cmd_tune,
-                    "status": cmd_status, "bench": cmd_bench}
+                    "status": cmd_status, "bench": cmd_bench,
+                    "emulate": cmd_emulate}
         return commands[args.command](args)
     except RtctlError as exc:
         print(f"rtctl: error: {exc}", file=sys.stderr)

@@ -1,0 +1,38 @@
+# The paper's experiment (config/default.yaml) through CAN: DNBS on arm A at T = 2.5 ms for
+# 20 s, the arm being CiA 402 drives emulated on the pymunk plant in another process, the
+# CAN bus being python-can's udp_multicast on this machine (an IPv4 group, a port of its own).
+#
+#   rtctl emulate config/can_udp.yaml &      # the drives; stop with SIGTERM or SIGINT
+#   rtctl run config/can_udp.yaml            # the daemon
+#
+# For real drives change only `bus` (e.g. {interface: socketcan, channel: can0}), the
+# node ids and the units; see docs/can.md.
+name: paper_experiment_can_udp
+robot: robots/arm_a.yaml
+driver:
+  backend: can_servo
+  bus: {interface: udp_multicast, channel: 239.74.163.2, port: 43115}
+  nodes: [1, 2]                 # shoulder, elbow
+  # The drives act on a command when it arrives (RPDO transmission type 255): DNBS at
+  # these gains does not stand the one-tick delay of next_sync (docs/can.md, figures).
+  command_timing: on_arrival
+  tpdo_deadline: 0.25           # s: generous (other processes share 2 cores); the simulated clock
+                                # does not wait for real time, only for the bus
+  heartbeat_ms: 20
+  heartbeat_timeout: 1.0        # s
+  master_heartbeat_ms: 20
+  drive_heartbeat_timeout_ms: 1000
+  emulator:
+    command_latency: 0.0        # s of plant time from SYNC to a command acting
+    command_timeout: 0.05       # s: a drive zeroes its torque without commands
+controller: controllers/dnbs.yaml
+trajectory: trajectories/paper.yaml
+loop:
+  period: 0.0025
+  duration: 20.0
+  clock: simulated
+watchdogs:
+  saturation_time: 0.5
+  saturation_action: warn
+telemetry:
+  path: ""

@@ -1,0 +1,341 @@
+"""The can_servo backend against the CiA 402 emulator: set-up, tracking through CAN, faults, bad frames.
+
+Runs on the simulated clock: the loop does not wait for real time, the
+emulator answers each SYNC.  Over ``virtual`` the emulator is a thread of
+this process; over ``udp_multicast`` it is ``rtctl emulate`` in a process of
+its own.  Deadlines are generous (VM stalls); no test asserts a timing.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers import cia402 as co
+from drivers.base import Measurement
+from drivers.can_servo import CanServo, bus_kwargs
+from drivers.cia402_emulator import DriveEmulator, inject_over_can
+from rtctl import runner
+from rtctl.config import load_run
+from rtctl.errors import ConfigError, DriverError
+
+REPO = Path(__file__).resolve().parents[1]
+CAN_VIRTUAL = REPO / "config" / "can_virtual.yaml"
+CAN_UDP = REPO / "config" / "can_udp.yaml"
+DEFAULT = REPO / "config" / "default.yaml"
+T = 0.0025
+_unique = itertools.count()
+
+
+def channel() -> str:
+    return f"can_servo_test_{os.getpid()}_{next(_unique)}"
+
+
+def udp_port() -> int:
+    """A port of this test's own: every udp_multicast bus on a port hears every other."""
+    return 44000 + (os.getpid() * 7 + next(_unique)) % 9000
+
+
+def wait_for(condition, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def can_run(*overrides, duration: float = 1.0, before=None):
+    """The paper's run through CAN on a virtual bus of its own; returns (summary, driver, emulator).
+    ``before(emulator)`` may inject something before the master opens the drives."""
+    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel()}", f"loop.duration={duration}", *overrides])
+    parts = runner.build(cfg)
+    emulator = DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params).start()
+    try:
+        if before:
+            before(emulator)
+        summary = runner.execute(parts, log=lambda message: None)
+        wait_for(lambda: all(d.nmt == co.STOPPED for d in emulator.drives if d.node not in emulator._silent))
+    finally:
+        emulator.stop()
+    return summary, parts.driver, emulator
+
+
+def direct_run(*overrides, duration: float = 1.0) -> dict:
+    cfg = runner.with_overrides(load_run(DEFAULT, list(overrides)), duration)
+    return runner.execute(runner.build(cfg), log=lambda message: None)
+
+
+def rms(summary) -> np.ndarray:
+    return np.array([j["rms"] for j in summary["joints"]])
+
+
+def assert_safe_stop(driver: CanServo, emulator: DriveEmulator) -> None:
+    """Torque off, drives disabled, NMT stop received (bus-off drives cannot hear it, and are in Fault)."""
+    assert driver.events[-1].startswith("safe stop")
+    assert driver.state == "closed" and np.all(driver.applied == 0.0)
+    for d in emulator.drives:
+        assert d.joint_torque() == 0.0
+        if d.node in emulator._silent:
+            assert d.state == co.FAULT
+        else:
+            assert d.nmt == co.STOPPED and d.state in (co.SWITCH_ON_DISABLED, co.FAULT)
+
+
+# ====================================================================== set-up
+def test_a_node_list_that_does_not_fit_the_robot_is_a_config_error():
+    with pytest.raises(ConfigError, match="driver.nodes: give 2 distinct node ids"):
+        runner.build(load_run(CAN_VIRTUAL, ["driver.nodes=[1, 1]"]))
+    with pytest.raises(ConfigError, match="driver.direction"):
+        runner.build(load_run(CAN_VIRTUAL, ["driver.direction=[2, 1]"]))
+
+
+def test_the_bus_section_passes_only_the_keys_given_to_can_bus():
+    cfg = load_run(CAN_UDP)
+    assert bus_kwargs(cfg.driver.params.bus) == {"interface": "udp_multicast", "channel": "239.74.163.2",
+                                                 "port": 43115}
+    assert bus_kwargs({"interface": "socketcan", "channel": "can0", "fd": False}) == \
+        {"interface": "socketcan", "channel": "can0", "fd": False}
+
+
+def test_open_configures_every_drive_over_sdo_and_starts_it():
+    summary, driver, emulator = can_run(duration=0.05)
+    assert summary["faults"] == []
+    np.testing.assert_allclose(driver.rated, [150.0, 15.0])               # read back from 0x6076
+    for d in emulator.drives:
+        assert d.get(co.MODES_OF_OPERATION) == 10 and d.get(co.MODES_OF_OPERATION_DISPLAY) == 10
+        assert [d.get(co.TPDO_MAP, s) for s in range(3)] == [2, 0x60410010, 0x60640020]
+        assert [d.get(co.TPDO_MAP + 1, s) for s in range(3)] == [2, 0x606C0020, 0x60770010]
+        assert [d.get(co.RPDO_MAP, s) for s in range(3)] == [2, 0x60400010, 0x60710010]
+        assert d.get(co.TPDO_COMM, 2) == 1 and d.get(co.RPDO_COMM, 2) == 255     # can_virtual: on_arrival
+        assert d.get(co.TPDO_COMM + 2, 1) & co.PDO_COB_INVALID                    # unused PDOs disabled
+        assert d.get(co.PRODUCER_HEARTBEAT) == 20
+        assert d.get(co.CONSUMER_HEARTBEAT, 1) == (127 << 16) | 1000
+        assert d.get(co.MAX_TORQUE) == 1000
+    assert "operation enabled" in driver.events
+
+
+def test_open_fails_with_a_driver_error_when_no_drive_answers():
+    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel()}", "driver.boot_timeout=0.3",
+                                 "driver.sdo_timeout=0.1"])
+    driver = CanServo(cfg.robot, T, cfg.driver.params)
+    with pytest.raises(DriverError, match="node 1 does not answer SDO"):
+        driver.open()
+
+
+def test_a_drive_in_fault_is_not_reset_unless_asked():
+    with pytest.raises(DriverError, match="fault_reset"):
+        can_run(duration=0.05, before=lambda emulator: emulator.inject("fault", joint=2))
+
+
+def test_a_drive_in_fault_is_reset_when_asked():
+    summary, driver, emulator = can_run("driver.fault_reset=true", duration=0.05,
+                                        before=lambda emulator: emulator.inject("fault", joint=2))
+    assert summary["faults"] == []
+    assert "fault reset" in emulator.drives[1].events
+
+
+def test_consecutive_runs_against_one_emulator_start_alike():
+    """... even after a set-up longer than the drives' heartbeat consumer time (their watch restarts)."""
+    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel()}", "loop.duration=0.3",
+                                 "driver.drive_heartbeat_timeout_ms=50"])
+    with DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params) as emulator:
+        first = runner.execute(runner.build(cfg), log=lambda message: None)
+        assert wait_for(lambda: emulator.runs == 1)
+        time.sleep(0.1)
+        second = runner.execute(runner.build(cfg), log=lambda message: None)
+    np.testing.assert_array_equal(rms(first), rms(second))
+
+
+def test_the_units_follow_direction_and_zero_offset():
+    """Drives mounted the other way round, with their encoders' zero elsewhere: the same run."""
+    plain, _, _ = can_run(duration=0.3)
+    turned, _, emulator = can_run("driver.direction=[-1, -1]", "driver.zero_offset=[5000, -700]", duration=0.3)
+    assert turned["faults"] == []
+    # a reversed encoder truncates the other way: the measured angle differs by up to one count
+    count = 2 * np.pi / 1024000
+    np.testing.assert_allclose(rms(turned), rms(plain), rtol=0.05, atol=count)
+
+
+# ====================================================================== tracking through CAN
+def test_the_paper_experiment_through_can_tracks_as_on_the_direct_backend():
+    """Commands acting on arrival (can_virtual.yaml): as direct, but for torque quantization (per-mille)."""
+    through_can, _, _ = can_run(duration=2.0)
+    direct = direct_run(duration=2.0)
+    assert through_can["faults"] == [] and direct["faults"] == []
+    np.testing.assert_allclose(rms(through_can), rms(direct), rtol=0.03)
+
+
+def test_commands_at_the_next_sync_track_as_the_direct_backend_one_tick_late():
+    pd = "controller=config/controllers/pd_gravity.yaml"
+    through_can, _, _ = can_run("driver.command_timing=next_sync", pd, duration=1.0)
+    delayed = direct_run(pd, "driver.actuation_delay_ticks=1", duration=1.0)
+    undelayed = direct_run(pd, duration=1.0)
+    np.testing.assert_allclose(rms(through_can), rms(delayed), rtol=0.01)
+    # nearer the delayed run than the undelayed one by far: the tick of delay is there
+    assert np.all(np.abs(rms(through_can) - rms(delayed)) < 0.2 * np.abs(rms(through_can) - rms(undelayed)))
+
+
+def _emulate(config: Path, port: int, *overrides: str) -> subprocess.Popen:
+    """``rtctl emulate`` in a process of its own; returns once it says it is serving."""
+    sets = [arg for o in overrides for arg in ("--set", o)]
+    proc = subprocess.Popen([sys.executable, "-m", "rtctl.cli", "emulate", str(config), "--set",
+                             f"driver.bus.port={port}", *sets], cwd=REPO, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    line = proc.stderr.readline()
+    assert "emulating 2 CiA 402 drives" in line, line + proc.stderr.read()
+    return proc
+
+
+def _stop(proc: subprocess.Popen) -> str:
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    return err
+
+
+def test_the_paper_experiment_over_udp_multicast_between_two_processes():
+    port = udp_port()
+    proc = _emulate(CAN_UDP, port)
+    try:
+        cfg = runner.with_overrides(load_run(CAN_UDP, [f"driver.bus.port={port}"]), 2.0)
+        parts = runner.build(cfg)
+        summary = runner.execute(parts, log=lambda message: None)
+    finally:
+        err = _stop(proc)
+    assert summary["faults"] == [], summary["faults"]
+    assert parts.driver.counters["own"] > 0                       # udp_multicast echoes our frames: ignored
+    np.testing.assert_allclose(rms(summary), rms(direct_run(duration=2.0)), rtol=0.03)
+    assert "emulator stopped after" in err
+
+
+def test_rtctl_run_against_rtctl_emulate_with_no_other_arguments(tmp_path):
+    """The ready-made pair, each as the user starts it (here only shortened and on a port of its own)."""
+    port = udp_port()
+    proc = _emulate(CAN_UDP, port)
+    try:
+        run = subprocess.run([sys.executable, "-m", "rtctl.cli", "run", str(CAN_UDP), "--duration", "0.5",
+                              "--set", f"driver.bus.port={port}"], cwd=REPO, capture_output=True, text=True,
+                             timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
+    finally:
+        _stop(proc)
+    assert run.returncode == 0, run.stderr
+    assert "can_servo backend" in run.stdout
+
+
+# ====================================================================== faults end in the safe stop
+FAULTS = [
+    # (emulator fault, what the fault says, ticks after the injection at most; None: wall-clock time-outs)
+    ("{kind: drop_tpdo, joint: 2, at: 0.25}", "TPDO1/2 of node 2 (joint 2) missing or late", 1),
+    ("{kind: delay_tpdo, joint: 1, at: 0.25, delay: 0.3}", "of node 1 (joint 1) missing or late", 1),
+    ("{kind: emcy, joint: 1, at: 0.25, code: 0x2310}", "EMCY from node 1 (joint 1): EMCY code 0x2310", 2),
+    ("{kind: fault, joint: 2, at: 0.25, code: 0}", "statusword fault: node 2 (joint 2) statusword 0x0218", 1),
+    ("{kind: leave_operational, joint: 2, at: 0.25}", "node 2 (joint 2) left Operational", 2),
+    ("{kind: bus_off, joint: 1, at: 0.25}", "CAN bus-off", 2),
+    ("{kind: stop_heartbeat, joint: 2, at: 0.05}", "heartbeat of node 2 (joint 2) lost", None),
+]
+
+
+@pytest.mark.parametrize("fault, reason, within", FAULTS, ids=[f[0].split(",")[0][7:] for f in FAULTS])
+def test_an_injected_fault_ends_in_the_safe_stop(fault, reason, within):
+    duration = 20.0 if within is None else 1.0
+    heartbeat = ["driver.heartbeat_timeout=0.2"] if within is None else []     # else the config's 1 s
+    summary, driver, emulator = can_run(f"driver.emulator.faults=[{fault}]", *heartbeat, duration=duration)
+    assert len(summary["faults"]) == 1, summary
+    f = summary["faults"][0]
+    assert f["reason"] == "driver_fault" and reason in f["detail"], f["detail"]
+    assert summary["ticks"] == f["tick"] + 1                                  # STO in the faulting tick
+    if within is not None:
+        # the emulator's clock counts the few SYNCs of the enable phase too, so the tick comes no later
+        assert f["tick"] <= round(0.25 / T) + within
+    else:
+        assert summary["ticks"] < round(duration / T)
+    assert_safe_stop(driver, emulator)
+
+
+def test_a_fault_commanded_to_the_emulate_process_ends_the_run_over_udp_multicast():
+    """The fault goes from this process to ``rtctl emulate`` as SDO downloads (0x2001, 0x2000)."""
+    port = udp_port()
+    proc = _emulate(CAN_UDP, port)
+    try:
+        cfg = runner.with_overrides(load_run(CAN_UDP, [f"driver.bus.port={port}"]), 20.0)
+        parts = runner.build(cfg)
+        original = parts.trajectory.evaluate
+
+        def inject_at_tick_100(k, out):
+            if k == 100:
+                inject_over_can(parts.driver.bus, 2, "fault")
+            original(k, out)
+        parts.trajectory.evaluate = inject_at_tick_100
+        summary = runner.execute(parts, log=lambda message: None)
+    finally:
+        _stop(proc)
+    f = summary["faults"][0]
+    assert "node 2 (joint 2)" in f["detail"] and ("EMCY" in f["detail"] or "statusword fault" in f["detail"])
+    assert summary["ticks"] < round(20.0 / T)
+    assert parts.driver.events[-1].startswith("safe stop")
+
+
+def test_a_drive_faults_on_its_own_when_the_master_falls_silent():
+    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel()}", "driver.drive_heartbeat_timeout_ms=50"])
+    emulator = DriveEmulator(cfg.robot, T, cfg.driver.params).start()
+    driver = CanServo(cfg.robot, T, cfg.driver.params)
+    try:
+        driver.open()
+        driver.enable()
+        assert wait_for(lambda: all(d.state == co.FAULT for d in emulator.drives))     # no heartbeat: 50 ms
+        assert all(d.get(co.ERROR_CODE) == co.EMCY_HEARTBEAT and d.joint_torque() == 0.0 for d in emulator.drives)
+        driver.read(Measurement(driver.n_joints))
+        assert "EMCY" in driver.fault and "0x8130" in driver.fault
+    finally:
+        driver.close()
+        emulator.stop()
+
+
+# ====================================================================== frames that do not fit
+@pytest.fixture(scope="module")
+def idle_driver(arm_a):
+    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel()}"])
+    driver = CanServo(cfg.robot, T, cfg.driver.params)
+    driver.rated[:] = cfg.robot.torque_limits()
+    return driver
+
+
+def test_a_tpdo_of_the_wrong_length_is_counted_and_not_taken(idle_driver):
+    d = idle_driver
+    d._got, before = 0, d.counters["malformed"]
+    d._dispatch(can.Message(arbitration_id=0x181, data=bytes(5), is_extended_id=False), late=False)
+    assert d.counters["malformed"] == before + 1 and d._got == 0
+
+
+def test_a_frame_from_a_node_we_do_not_drive_is_counted_as_unexpected(idle_driver):
+    before = idle_driver.counters["unexpected"]
+    idle_driver._dispatch(can.Message(arbitration_id=0x185, data=bytes(6), is_extended_id=False), late=False)
+    idle_driver._dispatch(can.Message(arbitration_id=0x123, data=bytes(2), is_extended_id=False), late=False)
+    assert idle_driver.counters["unexpected"] == before + 2
+
+
+def test_a_late_tpdo_is_counted_and_not_taken(idle_driver):
+    d = idle_driver
+    d._got = 0
+    d._dispatch(can.Message(arbitration_id=0x181, data=bytes(6), is_extended_id=False), late=True)
+    assert d.counters["tpdo_late"] >= 1 and d._got == 0
+
+
+@settings(max_examples=300, deadline=None)
+@given(can_id=st.integers(0, 0x7FF), data=st.binary(max_size=8), late=st.booleans(),
+       error=st.booleans(), remote=st.booleans())
+def test_any_frame_is_counted_used_or_a_fault_never_a_crash(idle_driver, can_id, data, late, error, remote):
+    msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_error_frame=error,
+                      is_remote_frame=remote and not error)
+    idle_driver._dispatch(msg, late=late)

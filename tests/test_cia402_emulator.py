@@ -1,0 +1,264 @@
+"""The CiA 402 drive emulator on a python-can virtual bus, spoken to frame by frame."""
+from __future__ import annotations
+
+import itertools
+import time
+from pathlib import Path
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from drivers import cia402 as co
+from drivers.cia402_emulator import FAULT_KINDS, DriveEmulator, inject_over_can
+from rtctl.config import load_run
+
+REPO = Path(__file__).resolve().parents[1]
+CAN_VIRTUAL = REPO / "config" / "can_virtual.yaml"
+_channels = itertools.count()
+
+
+class Client:
+    """The test's end of the bus: send frames, wait for the emulator's answers."""
+
+    def __init__(self, channel: str):
+        self.bus = can.Bus(interface="virtual", channel=channel)
+
+    def send(self, frame) -> None:
+        cob_id, data = frame
+        self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+
+    def expect(self, cob_id: int, timeout: float = 2.0) -> bytes:
+        """The payload of the next frame with ``cob_id`` (others are skipped)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.bus.recv(deadline - time.monotonic())
+            if msg is not None and msg.arbitration_id == cob_id:
+                return bytes(msg.data)
+        raise AssertionError(f"no frame 0x{cob_id:03X} within {timeout} s")
+
+    def sdo(self, frame) -> co.SdoReply:
+        self.send(frame)
+        return co.parse_sdo_reply(0x580 + (frame[0] - 0x600), self.expect(frame[0] - 0x80))
+
+    def write(self, node, index, sub, value, size) -> co.SdoReply:
+        return self.sdo(co.sdo_download(node, index, sub, value, size))
+
+    def close(self):
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def rig():
+    """An emulator of arm A's two drives (nodes 1, 2) on a virtual bus of its own, and a client."""
+    channel = f"emu_test_{next(_channels)}_{time.monotonic_ns()}"
+    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel}"])
+    emulator = DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params).start()
+    client = Client(channel)
+    yield emulator, client
+    client.close()
+    emulator.stop()
+
+
+def map_and_start(client: Client, node: int = 1, rpdo_type: int = 1) -> None:
+    """The master's PDO set-up, reduced: TPDO1/2 and RPDO1 as in drivers.cia402, then NMT start."""
+    for comm, mapping, used in ((co.TPDO_COMM, co.TPDO_MAP, (co.TPDO1_MAP, co.TPDO2_MAP)),
+                                (co.RPDO_COMM, co.RPDO_MAP, (co.RPDO1_MAP,))):
+        for p, entries in enumerate(used):
+            for sub, (index, s, bits) in enumerate(entries, start=1):
+                client.write(node, mapping + p, sub, co.pdo_mapping_entry(index, s, bits), 4)
+            client.write(node, mapping + p, 0, len(entries), 1)
+            client.write(node, comm + p, 2, rpdo_type if comm == co.RPDO_COMM else 1, 1)
+    client.write(node, co.MODES_OF_OPERATION, 0, 10, 1)
+    client.send(co.nmt(co.NMT_START, node))
+
+
+def sync_tpdo1(client: Client, node: int = 1) -> tuple[int, int]:
+    client.send(co.sync())
+    return co.parse_tpdo1(0x180 + node, client.expect(0x180 + node))
+
+
+def enable(client: Client, node: int = 1) -> None:
+    for cw in (co.CW_SHUTDOWN, co.CW_SWITCH_ON, co.CW_ENABLE_OPERATION):
+        client.send(co.rpdo1(node, cw, 0))
+        sync_tpdo1(client, node)
+
+
+# ------------------------------------------------------------------ SDO server
+def test_the_rated_torque_reads_back_in_mnm(rig):
+    _, client = rig
+    reply = client.sdo(co.sdo_upload(1, co.RATED_TORQUE, 0))
+    assert int.from_bytes(reply.data, "little") == 150_000          # arm A's shoulder limit, 150 Nm
+
+
+def test_mode_10_is_displayed_in_0x6061_after_writing_0x6060(rig):
+    _, client = rig
+    assert client.write(2, co.MODES_OF_OPERATION, 0, 10, 1).kind == "download"
+    assert client.sdo(co.sdo_upload(2, co.MODES_OF_OPERATION_DISPLAY, 0)).data == b"\x0a"
+
+
+def test_an_unknown_object_is_answered_with_an_abort(rig):
+    _, client = rig
+    reply = client.sdo(co.sdo_upload(1, 0x5FFF, 0))
+    assert (reply.kind, reply.abort_code) == ("abort", co.ABORT_NO_OBJECT)
+
+
+def test_writing_a_read_only_object_or_the_wrong_size_is_aborted(rig):
+    _, client = rig
+    assert client.write(1, co.STATUSWORD, 0, 0, 2).abort_code == co.ABORT_READ_ONLY
+    assert client.write(1, co.PRODUCER_HEARTBEAT, 0, 20, 4).abort_code == co.ABORT_LENGTH
+
+
+def test_a_segmented_or_truncated_sdo_request_is_aborted_and_nothing_breaks(rig):
+    emulator, client = rig
+    client.send((0x601, bytes.fromhex("21 00 10 00 08 00 00 00")))        # segmented download start
+    assert co.parse_sdo_reply(0x581, client.expect(0x581)).kind == "abort"
+    client.send((0x601, bytes.fromhex("40 00 10")))                       # truncated
+    assert co.parse_sdo_reply(0x581, client.expect(0x581)).kind == "abort"
+    assert client.sdo(co.sdo_upload(1, co.DEVICE_TYPE, 0)).kind == "upload"
+
+
+# ------------------------------------------------------------------ NMT, PDOs, heartbeat
+def test_the_drive_produces_heartbeats_once_0x1017_is_set(rig):
+    _, client = rig
+    client.write(2, co.PRODUCER_HEARTBEAT, 0, 10, 2)
+    assert co.parse_heartbeat(0x702, client.expect(0x702)) == co.PRE_OPERATIONAL
+    client.send(co.nmt(co.NMT_START, 2))
+    deadline = time.monotonic() + 2
+    while co.parse_heartbeat(0x702, client.expect(0x702)) != co.OPERATIONAL:
+        assert time.monotonic() < deadline
+
+
+def test_no_pdos_before_nmt_start(rig):
+    emulator, client = rig
+    client.send(co.sync())
+    with pytest.raises(AssertionError):
+        client.expect(0x181, timeout=0.2)
+    assert emulator.steps == 0                                         # the arm waits too
+
+
+def test_the_power_state_machine_reaches_operation_enabled_by_rpdo(rig):
+    emulator, client = rig
+    map_and_start(client)
+    sw, _ = sync_tpdo1(client)
+    assert co.drive_state(sw) == co.SWITCH_ON_DISABLED
+    enable(client)
+    sw, _ = sync_tpdo1(client)
+    assert co.drive_state(sw) == co.OPERATION_ENABLED
+    assert emulator.drives[0].events[-1] == "switched on -> operation enabled"
+
+
+def test_a_synchronous_command_acts_at_the_next_sync(rig):
+    emulator, client = rig
+    map_and_start(client)
+    enable(client)
+    client.send(co.rpdo1(1, co.CW_ENABLE_OPERATION, 100))
+    time.sleep(0.05)
+    assert emulator.drives[0].joint_torque() == 0.0
+    sync_tpdo1(client)
+    assert emulator.drives[0].joint_torque() == pytest.approx(15.0)  # 100 per-mille of 150 Nm
+
+
+def test_the_drive_limits_its_torque_to_0x6072(rig):
+    emulator, client = rig
+    map_and_start(client)
+    client.write(1, co.MAX_TORQUE, 0, 200, 2)
+    enable(client)
+    client.send(co.rpdo1(1, co.CW_ENABLE_OPERATION, 900))
+    sync_tpdo1(client)
+    assert emulator.drives[0].joint_torque() == pytest.approx(30.0)  # 200 per-mille of 150 Nm
+
+
+def test_without_commands_the_drive_zeroes_its_torque_and_sends_emcy(rig):
+    emulator, client = rig
+    map_and_start(client)
+    enable(client)
+    client.send(co.rpdo1(1, co.CW_ENABLE_OPERATION, 100))
+    sync_tpdo1(client)
+    timeout_syncs = emulator.drives[0].timeout_syncs                 # 0.05 s at 2.5 ms: 20
+    for _ in range(timeout_syncs):
+        sync_tpdo1(client)
+    assert co.parse_emcy(0x081, client.expect(0x081)).code == co.EMCY_PDO_TIMEOUT
+    assert emulator.drives[0].joint_torque() == 0.0
+
+
+def test_the_tpdos_report_position_in_counts_and_velocity_in_counts_per_second(rig):
+    emulator, client = rig
+    map_and_start(client)
+    client.send(co.sync())
+    _, pos = co.parse_tpdo1(0x181, client.expect(0x181))
+    vel, torque = co.parse_tpdo2(0x281, client.expect(0x281))
+    assert (pos, vel, torque) == (0, 0, 0)                          # at rest, hanging down, no torque
+
+
+# ------------------------------------------------------------------ faults on command
+def test_a_fault_commanded_over_sdo_puts_the_drive_in_fault_with_emcy(rig):
+    emulator, client = rig
+    map_and_start(client)
+    enable(client)
+    inject_over_can(client.bus, 1, "fault")
+    assert co.parse_emcy(0x081, client.expect(0x081)).code == co.EMCY_OVERCURRENT
+    sw, _ = sync_tpdo1(client)
+    assert co.drive_state(sw) == co.FAULT
+
+
+def test_a_fault_is_left_only_by_a_fault_reset(rig):
+    emulator, client = rig
+    map_and_start(client)
+    emulator.inject("fault", joint=1)
+    for cw in (co.CW_SHUTDOWN, co.CW_ENABLE_OPERATION):
+        client.send(co.rpdo1(1, cw, 0))
+        assert co.drive_state(sync_tpdo1(client)[0]) == co.FAULT
+    client.send(co.rpdo1(1, co.CW_FAULT_RESET, 0))
+    sync_tpdo1(client)
+    assert co.drive_state(sync_tpdo1(client)[0]) == co.SWITCH_ON_DISABLED
+
+
+def test_bus_off_sends_an_error_frame_then_silence(rig):
+    emulator, client = rig
+    map_and_start(client, 1)
+    map_and_start(client, 2)
+    emulator.inject("bus_off", joint=1)
+    deadline = time.monotonic() + 2
+    while True:
+        msg = client.bus.recv(deadline - time.monotonic())
+        assert msg is not None
+        if msg.is_error_frame:
+            break
+    client.send(co.sync())
+    client.expect(0x182)                                           # the other drive still answers
+    with pytest.raises(AssertionError):
+        client.expect(0x181, timeout=0.2)
+
+
+def test_a_scheduled_fault_happens_at_its_time(tmp_path):
+    channel = f"emu_sched_{time.monotonic_ns()}"
+    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel}", "driver.emulator.faults=[{kind: emcy, at: 0.01}]"])
+    with DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params) as emulator:
+        client = Client(channel)
+        map_and_start(client)
+        for _ in range(3):
+            sync_tpdo1(client)
+        assert "inject emcy" not in emulator.drives[0].events
+        sync_tpdo1(client)
+        client.send(co.sync())                                  # the fifth SYNC: t = 4 periods = 0.01 s
+        assert co.parse_emcy(0x081, client.expect(0x081)).code == co.EMCY_GENERIC
+        client.expect(0x181)
+        assert emulator.steps == 5
+        client.close()
+
+
+def test_fault_kinds_are_the_documented_ones():
+    assert FAULT_KINDS == ("drop_tpdo", "delay_tpdo", "stop_heartbeat", "emcy", "fault", "bus_off",
+                           "leave_operational")
+
+
+# ------------------------------------------------------------------ never a crash
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(can_id=st.integers(0, 0x7FF), data=st.binary(max_size=8), extended=st.booleans())
+def test_any_frame_is_handled_or_counted_never_raised(rig, can_id, data, extended):
+    emulator, _ = rig
+    msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=extended and can_id > 0)
+    with emulator._lock:
+        emulator.handle(msg, time.monotonic())
