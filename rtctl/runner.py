@@ -155,6 +155,7 @@ def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, gra
         "faults": [result.fault.as_dict()] if result.fault else [],
         "stop": result.stop.as_dict() if result.stop else None,
         "warnings": [w.as_dict() for w in parts.watchdogs.warnings],
+        "warning_count": parts.watchdogs.warning_count,
         "overruns": parts.watchdogs.overruns,
         "joints": loop.stats.joints(),
         "timing": loop.timing.summary(),

@@ -44,6 +44,7 @@ class Fault:
 
 
 NONFINITE, SATURATED, BELOW, ABOVE, SPEED, TRACKING = 1, 2, 3, 4, 5, 6
+MAX_WARNINGS_KEPT = 100
 
 
 @njit(cache=True)
@@ -96,7 +97,8 @@ class Watchdogs:
         self.overrun_level = 0
         self.overruns_in_row = 0
         self.overruns = 0
-        self.warnings: list[Fault] = []
+        self.warnings: list[Fault] = []   # the first MAX_WARNINGS_KEPT; warning_count counts all
+        self.warning_count = 0
 
     def warmup(self) -> None:
         """Compile the torque check on scratch data."""
@@ -124,7 +126,9 @@ class Watchdogs:
             fault = self._explain(code, k, t, meas, ref, tau_cmd)
             if fault.reason != "saturation" or self.cfg.saturation_action == "fault":
                 return fault
-            self.warnings.append(fault)
+            self.warning_count += 1
+            if len(self.warnings) < MAX_WARNINGS_KEPT:     # a long run must not grow a list forever
+                self.warnings.append(fault)
         if not controller.is_finite():
             return Fault("nonfinite_state", k, t, "controller weights or covariances are not finite")
         return None
@@ -150,13 +154,14 @@ class Watchdogs:
 
     def check_deadline(self, k: int, t: float, late: bool, missed: int) -> Fault | None:
         """Checks after the tick: was it late, and were whole periods missed?"""
-        if not late and missed == 0:
+        count = int(late) + missed       # this tick, if late, and the periods skipped before it
+        if count == 0:
             self.overruns_in_row = 0
             self.overrun_level = max(0, self.overrun_level - 1)
             return None
-        self.overruns += 1 + missed
-        self.overruns_in_row += 1 + missed
-        self.overrun_level += 1 + missed
+        self.overruns += count
+        self.overruns_in_row += count
+        self.overrun_level += count
         if self.overruns_in_row >= self.cfg.max_consecutive_overruns:
             return Fault("overrun", k, t, f"{self.overruns_in_row} deadlines missed in a row")
         if self.overrun_level >= self.cfg.overrun_threshold:

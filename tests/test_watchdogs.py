@@ -127,3 +127,16 @@ def test_a_measurement_whose_timestamp_stops_advancing_faults(parts):
 def test_a_tracking_error_bound_of_the_wrong_length_is_refused():
     with pytest.raises(ConfigError, match="watchdogs.max_tracking_error: 3 values given, the robot has 2 joints"):
         watchdogs(max_tracking_error=(0.1, 0.1, 0.1))
+
+
+def test_periods_skipped_before_an_on_time_tick_count_without_the_tick():
+    wd = watchdogs(max_consecutive_overruns=100, overrun_threshold=100)
+    assert wd.check_deadline(5, 5 * T, False, 2) is None
+    assert wd.overruns == 2
+
+
+def test_warnings_kept_are_bounded_but_all_are_counted(parts):
+    wd = watchdogs(saturation_time=T, saturation_action="warn")
+    for k in range(300):                                # saturating every other tick: 150 episodes
+        check(wd, k, [0.0, -20.0 if k % 2 else 0.0], parts)
+    assert wd.warning_count == 150 and len(wd.warnings) == 100
