@@ -1,7 +1,7 @@
 """The supervisor: a side thread that watches the loop and talks to the outside.
 
-Every ``interval`` seconds it reads the loop's counters (never waits for
-it), and:
+Every ``interval`` seconds (0.25 s, or half the watchdog ping interval if
+that is shorter) it reads the loop's counters (never waits for it), and:
   - pings the systemd watchdog only while the loop's tick count advances and
     no fault is latched, so a stalled or faulted loop stops the pings and
     systemd acts;
@@ -23,10 +23,13 @@ from rtctl.status import StatusServer, snapshot
 
 
 class Supervisor:
-    def __init__(self, loop, notifier, log, status_path: str = "", interval: float = 0.05,
+    def __init__(self, loop, notifier, log, status_path: str = "", interval: float | None = None,
                  clock=time.monotonic):
         self.loop, self.notifier, self.log = loop, notifier, log
-        self.interval = interval
+        # Each poll takes the GIL from the loop for a moment: poll as seldom as the
+        # systemd watchdog allows (twice per ping interval), at most every 0.25 s.
+        ping = notifier.watchdog_interval if notifier.watchdog_enabled else None
+        self.interval = interval or min(0.25, ping / 2 if ping else 0.25)
         self.clock = clock
         self.server = StatusServer(status_path) if status_path else None
         self.started_at = clock()
