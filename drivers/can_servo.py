@@ -46,7 +46,7 @@ import logging
 import math
 import time
 from collections import Counter
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import can
 import canopen        # at the top: a missing package makes the registry say "backend unavailable"
@@ -63,27 +63,11 @@ TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
-class BusOptions:
-    """Keyword arguments of ``can.Bus``; keys left out (null) are not passed."""
-
-    interface: str = param(doc="python-can interface: socketcan, pcan, kvaser, virtual, udp_multicast, ...")
-    channel: str | None = param(None, doc="interface channel: can0, PCAN_USBBUS1, a virtual bus name, "
-                                          "a multicast group address")
-    bitrate: int | None = param(None, doc="bit rate (where the interface sets it)", unit="bit/s", gt=0)
-    data_bitrate: int | None = param(None, doc="CAN FD data-phase bit rate", unit="bit/s", gt=0)
-    fd: bool | None = param(None, doc="CAN FD")
-    port: int | None = param(None, doc="udp_multicast: UDP port (give every bus its own)", ge=1, le=65535)
-    hop_limit: int | None = param(None, doc="udp_multicast: multicast TTL / hop limit", ge=1, le=255)
-    receive_own_messages: bool | None = param(None, doc="receive our own frames")
-    app_name: str | None = param(None, doc="vector: application name")
-    serial: int | None = param(None, doc="vector, kvaser: device serial number")
-
-
-@dataclass(frozen=True)
 class CanServoOptions:
     """The ``driver`` section of a ``can_servo`` run."""
 
-    bus: BusOptions = param(doc="passed to can.Bus(**bus)")
+    bus: dict = param(doc="keyword arguments passed to can.Bus(**bus) unchanged: interface, channel, "
+                          "bitrate, port, ... (python-can checks them when the bus opens)")
     nodes: tuple[int, ...] = param(doc="CANopen node id of each joint's drive", ge=1, le=127, min_len=1)
     master_node: int = param(127, doc="our node id: the id of our heartbeat, which the drives watch", ge=1, le=127)
     counts_per_rev: tuple[float, ...] = param((), doc="encoder counts per joint revolution; empty: the "
@@ -133,11 +117,9 @@ class JointScale:
         return self.sign * units / self.velocity_per_rad_s
 
 
-def bus_kwargs(bus) -> dict:
-    """``can.Bus`` keyword arguments from :class:`BusOptions` (or a plain mapping, passed as is)."""
-    if isinstance(bus, dict):
-        return dict(bus)
-    return {k: v for k, v in asdict(bus).items() if v is not None}
+def bus_kwargs(bus: dict) -> dict:
+    """The ``can.Bus`` keyword arguments of the config, as they are (a copy)."""
+    return dict(bus)
 
 
 def joint_scales(robot: Robot, options: CanServoOptions) -> list[JointScale]:
@@ -208,7 +190,7 @@ class CanServo(Driver):
         if self.bus is None:
             try:
                 self.bus = can.Bus(**bus_kwargs(self.options.bus))
-            except (can.CanError, OSError, ValueError, ImportError) as exc:
+            except (can.CanError, OSError, ValueError, TypeError, ImportError, NotImplementedError) as exc:
                 raise DriverError(f"can_servo: cannot open the CAN bus {bus_kwargs(self.options.bus)}: {exc}") \
                     from exc
         try:

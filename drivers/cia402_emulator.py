@@ -699,8 +699,8 @@ def serve_until_signalled(cfg, log) -> int:
     emulator = DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params)
     try:
         log(f"emulating {len(emulator.drives)} CiA 402 drives (nodes "
-            f"{', '.join(str(d.node) for d in emulator.drives)}) on {cfg.driver.params.bus.interface} "
-            f"{cfg.driver.params.bus.channel or ''}; stop with SIGTERM or SIGINT")
+            f"{', '.join(str(d.node) for d in emulator.drives)}) on {cfg.driver.params.bus.get('interface')} "
+            f"{cfg.driver.params.bus.get('channel') or ''}; stop with SIGTERM or SIGINT")
         emulator.serve(stop)
     finally:
         emulator.stop()

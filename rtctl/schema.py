@@ -7,8 +7,10 @@ checking types, ranges, required and unknown keys; every error names the key
 path and, through ``where``, the file and line it came from.
 
 Supported field types: ``float``, ``int``, ``bool``, ``str``, ``tuple[T, ...]``
-of any supported T, nested dataclasses, ``X | None``, and tagged unions
-(:class:`Choice`), whose members are picked by a tag key such as ``type``.
+of any supported T, nested dataclasses, ``X | None``, tagged unions
+(:class:`Choice`), whose members are picked by a tag key such as ``type``, and
+``dict``: a free mapping of names to plain values, handed on unchanged to a
+library that validates it itself (python-can's ``can.Bus`` keyword arguments).
 """
 from __future__ import annotations
 
@@ -90,6 +92,8 @@ class _Builder:
             return self.build(members[0], value, path, meta)
         if origin is tuple:
             return self.sequence(typing.get_args(tp)[0], value, path, meta)
+        if tp is dict or origin is dict:
+            return self.mapping(value, path)
         return self.scalar(tp, value, path, meta)
 
     def choice(self, choice: Choice, value: Any, path: Path) -> Selected:
@@ -131,6 +135,16 @@ class _Builder:
             raise self.fail(path, f"needs at least {min_len} entries, got {len(value)}")
         item_meta = {k: v for k, v in meta.items() if k not in ("min_len", "schema")}
         return tuple(self.build(item_tp, v, path + (i,), item_meta) for i, v in enumerate(value))
+
+    def mapping(self, value: Any, path: Path) -> dict:
+        if not isinstance(value, dict):
+            raise self.fail(path, f"expected a mapping, got {_kind(value)}")
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise self.fail(path, f"key {key!r} is not a name")
+            if isinstance(item, dict):
+                raise self.fail(path + (key,), "expected a plain value or a list, got a mapping")
+        return dict(value)
 
     def scalar(self, tp: type, value: Any, path: Path, meta: dict) -> Any:
         if tp is float:

@@ -100,12 +100,21 @@ def test_a_node_list_that_does_not_fit_the_robot_is_a_config_error():
         runner.build(load_run(CAN_VIRTUAL, ["driver.direction=[2, 1]"]))
 
 
-def test_the_bus_section_passes_only_the_keys_given_to_can_bus():
-    cfg = load_run(CAN_UDP)
+def test_the_bus_section_passes_its_keys_to_can_bus_unchanged():
+    cfg = load_run(CAN_UDP, ["driver.bus.some_vendor_option=7"])
     assert bus_kwargs(cfg.driver.params.bus) == {"interface": "udp_multicast", "channel": "239.74.163.2",
-                                                 "port": 43115}
-    assert bus_kwargs({"interface": "socketcan", "channel": "can0", "fd": False}) == \
-        {"interface": "socketcan", "channel": "can0", "fd": False}
+                                                 "port": 43115, "some_vendor_option": 7}
+
+
+def test_a_bus_section_that_is_not_a_mapping_of_values_is_refused():
+    with pytest.raises(ConfigError, match=r"driver.bus.interface: expected a plain value or a list"):
+        load_run(CAN_UDP, ["driver.bus.interface={a: 1}"])
+
+
+def test_a_bus_python_can_cannot_open_is_a_driver_error_naming_it():
+    parts = runner.build(load_run(CAN_VIRTUAL, ["driver.bus.interface=no_such_interface"]))
+    with pytest.raises(DriverError, match="cannot open the CAN bus .*no_such_interface"):
+        parts.driver.open()
 
 
 def test_open_configures_every_drive_over_sdo_and_starts_it():
