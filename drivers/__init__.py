@@ -14,6 +14,7 @@ BACKENDS = {
     "pymunk": "drivers.pymunk_plant:PymunkPlant",
     "analytic": "drivers.analytic_plant:AnalyticPlant",
     "can_servo": "drivers.can_servo:CanServo",
+    "mit_servo": "drivers.mit_servo:MitServo",
 }
 
 

@@ -165,8 +165,11 @@ def cmd_status(args) -> int:
 def cmd_emulate(args) -> int:
     from drivers.cia402_emulator import serve_until_signalled
     path, cfg = _load(args)
-    if cfg.driver.name != "can_servo":
-        raise RtctlError(f"{path}: driver.backend is {cfg.driver.name!r}; rtctl emulate needs a can_servo run file")
+    if cfg.driver.name == "mit_servo":
+        from drivers.mit_emulator import serve_until_signalled
+    elif cfg.driver.name != "can_servo":
+        raise RtctlError(f"{path}: driver.backend is {cfg.driver.name!r}; rtctl emulate needs a can_servo or "
+                         "mit_servo run file")
     return serve_until_signalled(cfg, lambda message: print(f"rtctl emulate: {message}", file=sys.stderr,
                                                              flush=True))
 

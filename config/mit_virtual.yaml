@@ -1,0 +1,37 @@
+# The paper's experiment through the MIT (mini-cheetah) protocol of CubeMars AK-series motors,
+# on python-can's in-process `virtual` bus: for tests and programs that run the emulator in a
+# thread of the same process (drivers.mit_emulator.MitEmulator(...).start()); with nobody else
+# on a virtual bus, `rtctl run` alone cannot open the motors.
+#
+# Pure torque mode (kp = kd = 0).  The ranges are the emulated motor model's; arm A's motors
+# are not AK motors, so they are chosen to fit arm A: t_max = the robot's torque limits
+# (12 bits: 0.073 Nm shoulder, 0.0073 Nm elbow), p_max just above the trajectories
+# (16 bits: 46 urad shoulder, 122 urad elbow; an AK80-9's 12.5 rad would be 381 urad, 18x the
+# shoulder's rms tracking error on the direct backend), v_max above the peak velocities
+# (12 bits: 1.0 and 2.9 mrad/s).
+name: paper_experiment_mit_virtual
+robot: robots/arm_a.yaml
+driver:
+  backend: mit_servo
+  bus: {interface: virtual, channel: rtctl_mit}
+  motors: [1, 2]                # shoulder, elbow
+  master_id: 0                  # the motors reply on CAN id 0, driver id in byte 0
+  p_max: [1.5, 4.0]             # rad
+  v_max: [2.0, 6.0]             # rad/s; the 20 s run peaks at 1.02 and 4.54 rad/s
+  t_max: [150.0, 15.0]          # Nm
+  reply_deadline: 0.25          # s: generous (other processes share 2 cores); the simulated clock
+                                # does not wait for real time, only for the bus
+  miss_limit: 1
+  emulator:
+    command_timeout: 0.5        # s (wall clock): a motor zeroes its torque without commands
+controller: controllers/dnbs.yaml
+trajectory: trajectories/paper.yaml
+loop:
+  period: 0.0025
+  duration: 20.0
+  clock: simulated
+watchdogs:
+  saturation_time: 0.5
+  saturation_action: warn
+telemetry:
+  path: ""
