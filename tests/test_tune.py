@@ -69,3 +69,11 @@ def test_a_space_without_scenarios_is_refused(tmp_path):
     path.write_text(SPACE.split("scenarios:")[0] + "parameters:\n  kp.0: {low: 1.0, high: 2.0}\n")
     with pytest.raises(ConfigError, match="scenarios: expected a non-empty mapping"):
         load_space(path)
+
+
+def test_small_values_reach_the_config_as_numbers(tmp_path):
+    from rtctl.tune import _overrides_for
+    overrides = _overrides_for(str(REPO / "config/controllers/pid.yaml"), {"kp.0": 1e-05, "kd.1": 3e20, "ki.0": 7.0})
+    cfg = load_run(DEFAULT, overrides)
+    assert cfg.controller.params.kp[0] == 1e-05 and cfg.controller.params.kd[1] == 3e20
+    assert cfg.controller.params.ki[0] == 7.0
