@@ -33,7 +33,7 @@ import numpy as np
 from drivers import driver_class
 from drivers.base import Measurement
 from rtctl import runner
-from rtctl.config import default_config_path, load_run
+from rtctl.config import default_config_path, load_run, yaml_number
 from rtctl.controllers import controller_class
 from rtctl.results import write_json
 from rtctl.schema import Selected
@@ -225,7 +225,7 @@ def bench_loop(args) -> dict:
     period = 1.0 / args.rate
     cpus = sorted(os.sched_getaffinity(0))
     loop_cpu, test_cpu = (cpus[0], cpus[1]) if len(cpus) > 1 else (None, None)
-    overrides = [f"loop.period={period!r}", f"realtime.priority={args.priority}",
+    overrides = [f"loop.period={yaml_number(period)}", f"realtime.priority={args.priority}",
                  "watchdogs.max_consecutive_overruns=1000000000", "watchdogs.overrun_threshold=1000000000"]
     if loop_cpu is not None:
         overrides.append(f"realtime.cpus=[{loop_cpu}]")

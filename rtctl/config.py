@@ -184,6 +184,14 @@ def _compose(path: Path, src: _Source) -> dict:
 
 
 # ---------------------------------------------------------------- overrides
+def yaml_number(value: float) -> str:
+    """``value`` written so that YAML reads it back as a number, for ``--set``
+    (YAML 1.1 takes 1e-05 for text, 1.0e-05 for a number)."""
+    text = repr(float(value))
+    mantissa, e, exponent = text.partition("e")
+    return f"{mantissa}.0e{exponent}" if e and "." not in mantissa else text
+
+
 def parse_override(text: str) -> tuple[tuple, Any]:
     """``"a.b.1.c=value"`` -> (("a", "b", 1, "c"), value parsed as YAML)."""
     key, sep, raw = text.partition("=")

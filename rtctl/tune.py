@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rtctl.config import _read_yaml, _Source, load_run
+from rtctl.config import _read_yaml, _Source, load_run, yaml_number
 from rtctl.errors import ConfigError, RtctlError
 from rtctl.schema import param, build
 
@@ -141,16 +141,9 @@ def score_summaries(summaries: dict[str, dict]) -> float:
     return total / len(summaries)
 
 
-def _yaml_number(value: float) -> str:
-    """``value`` as YAML reads it back as a number: YAML 1.1 takes 1e-05 for text, 1.0e-05 not."""
-    text = repr(float(value))
-    mantissa, e, exponent = text.partition("e")
-    return f"{mantissa}.0e{exponent}" if e and "." not in mantissa else text
-
-
 def _overrides_for(profile: str, candidate: dict) -> list[str]:
     """--set overrides that put ``candidate``'s values into the profile."""
-    return [f"controller={profile}"] + [f"controller.{k}={_yaml_number(v)}" for k, v in candidate.items()]
+    return [f"controller={profile}"] + [f"controller.{k}={yaml_number(v)}" for k, v in candidate.items()]
 
 
 def evaluate(job: tuple) -> tuple[float, dict]:

@@ -72,7 +72,7 @@ def test_a_space_without_scenarios_is_refused(tmp_path):
 
 
 def test_small_values_reach_the_config_as_numbers(tmp_path):
-    from rtctl.tune import _overrides_for
+    from rtctl.tune import _overrides_for   # the --set lines a candidate becomes
     overrides = _overrides_for(str(REPO / "config/controllers/pid.yaml"), {"kp.0": 1e-05, "kd.1": 3e20, "ki.0": 7.0})
     cfg = load_run(DEFAULT, overrides)
     assert cfg.controller.params.kp[0] == 1e-05 and cfg.controller.params.kd[1] == 3e20
