@@ -5,7 +5,7 @@ name: paper_experiment
 robot: robots/arm_a.yaml
 driver:
   backend: pymunk
-controller: controllers/dnbs.yaml
+controller: controllers/dnbs_tuned.yaml   # dnbs.yaml with joint 2 tuned by rtctl tune (docs/tracking.md)
 trajectory: trajectories/paper.yaml
 loop:
   period: 0.0025     # s (400 Hz)

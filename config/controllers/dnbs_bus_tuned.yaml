@@ -1,6 +1,6 @@
-# Tuned by: rtctl tune --space config/tuning/dnbs_bus.yaml --out config/controllers/dnbs_bus_tuned.yaml --seed 1 --jobs 2 --json /tmp/tune/dnbs_bus.json
-# From dnbs_bus.yaml, seed 1, 96 candidates, score -2.631
-# RMS error per joint [rad] by scenario: paper: 0.0019 / 0.0016; payload_1kg: 0.0019 / 0.00191; faster: 0.00273 / 0.00243
+# Tuned by: rtctl tune --space config/tuning/dnbs_bus.yaml --out config/controllers/dnbs_bus_tuned.yaml --seed 1 --jobs 2
+# From dnbs_bus.yaml, seed 1, 160 candidates, score -3.083
+# RMS error per joint [rad] by scenario: paper: 0.000266 / 0.00206; payload_1kg: 0.000259 / 0.00209; faster: 0.000311 / 0.00344
 type: dnbs
 e2_sign: consistent
 train_first: true
@@ -18,8 +18,8 @@ joints:
     q_terms: 1.0e-05
     r: 1.0e-06
     eta: 1.0
-    error_gain: 3.9
-    error_rate: 0.0088
+    error_gain: 8.50845
+    error_rate: 0.0485633
     error_limit: 0.02
     output_limit: 3.0
     init_scale: 0.02
@@ -35,8 +35,8 @@ joints:
     q_terms: 1.0e-05
     r: 1.0e-06
     eta: 1.0
-    error_gain: 2.32493
-    error_rate: 0.372025
+    error_gain: 1.25586
+    error_rate: 0.452676
     error_limit: 0.5
     output_limit: 150.0
     init_scale: 0.02
@@ -51,8 +51,8 @@ joints:
     q_terms: 1.0e-05
     r: 1.0e-06
     eta: 1.0
-    error_gain: 4.33448
-    error_rate: 0.0268216
+    error_gain: 2.96299
+    error_rate: 0.0242914
     error_limit: 0.05
     output_limit: 5.0
     init_scale: 0.02
@@ -68,8 +68,8 @@ joints:
     q_terms: 1.0e-05
     r: 1.0e-06
     eta: 1.0
-    error_gain: 2.86559
-    error_rate: 0.0176403
+    error_gain: 0.628828
+    error_rate: 0.0752203
     error_limit: 0.5
     output_limit: 15.0
     init_scale: 0.02

@@ -1,8 +1,8 @@
 # Tuned by: rtctl tune --space config/tuning/pid.yaml --out config/controllers/pid_tuned.yaml --seed 1 --jobs 2
-# From pid.yaml, seed 1, 96 candidates, score -4.399
-# RMS error per joint [rad] by scenario: paper: 3.07e-05 / 3.96e-05; payload_1kg: 3.16e-05 / 5.97e-05; faster: 3.5e-05 / 5.05e-05
+# From pid.yaml, seed 1, 160 candidates, score -4.477
+# RMS error per joint [rad] by scenario: paper: 1.54e-05 / 5.27e-05; payload_1kg: 1.68e-05 / 8.33e-05; faster: 1.73e-05 / 6.98e-05
 type: pid
-kp: [85827.8, 8276.33]
-ki: [2289970.0, 247002.0]
-kd: [766.042, 30.7665]
+kp: [184973.0, 5995.98]
+ki: [7960470.0, 190335.0]
+kd: [473.194, 24.4727]
 integral_limit: null

@@ -4,7 +4,7 @@
 # log-uniform within a factor of 3 of the profile's values.
 controller: ../controllers/dnbs_bus.yaml
 duration: 10.0
-budget: 96
+budget: 160
 backend: analytic
 scenarios:
   paper: [driver.actuation_delay_ticks=1, driver.encoder_noise_counts=2]

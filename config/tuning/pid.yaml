@@ -5,7 +5,7 @@
 # config/cases/heldout.yaml are not among them.
 controller: ../controllers/pid.yaml
 duration: 10.0
-budget: 96
+budget: 160
 backend: analytic
 scenarios:
   paper: []
