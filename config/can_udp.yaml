@@ -25,7 +25,7 @@ driver:
   emulator:
     command_latency: 0.0        # s of plant time from SYNC to a command acting
     command_timeout: 0.05       # s: a drive zeroes its torque without commands
-controller: controllers/dnbs.yaml
+controller: controllers/dnbs_tuned.yaml
 trajectory: trajectories/paper.yaml
 loop:
   period: 0.0025

@@ -6,7 +6,7 @@ name: arm
 robot: robots/arm_a.yaml
 driver:
   backend: pymunk
-controller: controllers/dnbs.yaml
+controller: controllers/dnbs_tuned.yaml
 trajectory: trajectories/paper.yaml
 loop:
   period: 0.0025

@@ -24,7 +24,7 @@ driver:
   miss_limit: 1
   emulator:
     command_timeout: 0.5        # s (wall clock): a motor zeroes its torque without commands
-controller: controllers/dnbs.yaml
+controller: controllers/dnbs_tuned.yaml
 trajectory: trajectories/paper.yaml
 loop:
   period: 0.0025
