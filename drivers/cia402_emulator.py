@@ -43,15 +43,15 @@ the MIT protocol of CubeMars drives) is one more drive class and a
 from __future__ import annotations
 
 import math
-import threading
 import time
-from collections import Counter
 from dataclasses import dataclass
 
 import can
 import numpy as np
 
 from drivers import cia402 as co
+from drivers import bus_emulator
+from drivers.bus_emulator import BusEmulator
 from drivers.pymunk_plant import PymunkPlant, PymunkPlantOptions
 from rtctl.errors import ConfigError
 from rtctl.robot import Robot
@@ -437,15 +437,17 @@ class _Arm(PymunkPlant):
 
 
 # ====================================================================== the emulator
-class DriveEmulator:
+class DriveEmulator(BusEmulator):
     """The drives of ``options.nodes`` on ``bus``, moving ``robot`` (see module doc).
 
     ``options`` is the ``can_servo`` driver section (:class:`drivers.can_servo.CanServoOptions`);
     ``bus`` is an open python-can bus, or None to open one from ``options.bus``.
     """
 
+    thread_name = "cia402-emulator"
+
     def __init__(self, robot: Robot, period: float, options, bus: can.BusABC | None = None):
-        from drivers.can_servo import bus_kwargs, joint_scales
+        from drivers.can_servo import joint_scales
         n = robot.n_joints
         self.robot, self.period, self.options = robot, period, options
         emu: EmulatorOptions = options.emulator
@@ -463,19 +465,13 @@ class DriveEmulator:
         self.tau_end = np.zeros(n)
         self._switch = [0] * n                        # substep at which a torque acted on arrival
         self._sync_at = 0.0
-        self.bus = bus if bus is not None else can.Bus(**bus_kwargs(options.bus))
-        self._own_bus = bus is None
-        self.counters: Counter = Counter()
-        self.steps = 0
+        super().__init__(options.bus, bus)
         self.runs = 0                                 # runs ended (every drive NMT-stopped)
         self._schedule = sorted(emu.faults, key=lambda f: f.at)
         self._drop_until: dict[int, float] = {}      # node -> step time until which its TPDOs are dropped
         self._delay: dict[int, float] = {}           # node -> s added before its TPDOs
         self._silent: set[int] = set()               # nodes gone bus-off
         self._next_heartbeat: dict[int, float] = {}
-        self._lock = threading.Lock()                # inject() from another thread
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self.plant.open()
         self._boot()
 
@@ -484,37 +480,10 @@ class DriveEmulator:
             self._send(d.node, [co.heartbeat(d.node, co.BOOT_UP)])
 
     # -- running -------------------------------------------------------------------
-    def serve(self, stop: threading.Event | None = None, poll: float = 0.005) -> None:
-        """Answer frames until ``stop`` (or :meth:`stop`) is set."""
-        stop = stop or self._stop
-        while not stop.is_set() and not self._stop.is_set():
-            msg = self.bus.recv(timeout=poll)
-            now = time.monotonic()
-            with self._lock:
-                if msg is not None:
-                    self.handle(msg, now)
-                self.periodic(now)
-
-    def start(self) -> "DriveEmulator":
-        """Serve in a daemon thread (tests, one process)."""
-        self._thread = threading.Thread(target=self.serve, name="cia402-emulator", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self.plant.close()
-        if self._own_bus:
-            self.bus.shutdown()
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.stop()
-        return False
+    def describe(self) -> str:
+        bus = self.options.bus
+        return (f"{len(self.drives)} CiA 402 drives (nodes {', '.join(str(d.node) for d in self.drives)}) "
+                f"on {bus.get('interface')} {bus.get('channel') or ''}")
 
     # -- frames ------------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float) -> None:
@@ -693,18 +662,4 @@ def inject_over_can(bus: can.BusABC, node: int, kind: str, parameter_s: float = 
 
 def serve_until_signalled(cfg, log) -> int:
     """``rtctl emulate``: the run file's drives until SIGTERM or SIGINT."""
-    import signal
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
-    emulator = DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params)
-    try:
-        log(f"emulating {len(emulator.drives)} CiA 402 drives (nodes "
-            f"{', '.join(str(d.node) for d in emulator.drives)}) on {cfg.driver.params.bus.get('interface')} "
-            f"{cfg.driver.params.bus.get('channel') or ''}; stop with SIGTERM or SIGINT")
-        emulator.serve(stop)
-    finally:
-        emulator.stop()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    log(f"emulator stopped after {emulator.steps} steps; frames: {dict(emulator.counters)}")
-    return 0
+    return bus_emulator.serve_until_signalled(DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params), log)

@@ -35,15 +35,16 @@ Frames the emulator cannot parse are counted in ``counters``, never raised.
 from __future__ import annotations
 
 import math
-import threading
 import time
-from collections import Counter, deque
+from collections import deque
 from dataclasses import dataclass
 
 import can
 import numpy as np
 
 from drivers import mit
+from drivers import bus_emulator
+from drivers.bus_emulator import BusEmulator
 from drivers.pymunk_plant import PymunkPlant, PymunkPlantOptions
 from rtctl.errors import ConfigError
 from rtctl.robot import Robot
@@ -113,12 +114,14 @@ class AkMotor:
         return mit.pack_reply(master_id, self.id, self.p, self.v, self.torque, self.ranges)
 
 
-class MitEmulator:
+class MitEmulator(BusEmulator):
     """The motors of ``options.motors`` on ``bus``, moving ``robot`` (see module doc).
 
     ``options`` is the ``mit_servo`` driver section (:class:`drivers.mit_servo.MitServoOptions`);
     ``bus`` is an open python-can bus, or None to open one from ``options.bus``.
     """
+
+    thread_name = "mit-emulator"
 
     def __init__(self, robot: Robot, period: float, options, bus: can.BusABC | None = None):
         from drivers.mit_servo import joint_setup
@@ -134,50 +137,19 @@ class MitEmulator:
         self.q = np.zeros(n)
         self.dq = np.zeros(n)
         self.tau = np.zeros(n)                        # joint torques acting now, Nm
-        self.bus = bus if bus is not None else can.Bus(**dict(options.bus))
-        self._own_bus = bus is None
-        self.counters: Counter = Counter()
-        self.steps = 0
+        super().__init__(options.bus, bus)
         self.runs = 0
         self._schedule = sorted(emu.faults, key=lambda f: f.at)
         self._faults: dict[int, tuple[str, float]] = {}   # motor id -> (kind, until plant time)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self.plant.open()
         self._sampled = False
         self.trace: list | None = None                # set to [] to record the exact q after every step
 
     # -- running ---------------------------------------------------------------------
-    def serve(self, stop: threading.Event | None = None, poll: float = 0.005) -> None:
-        stop = stop or self._stop
-        while not stop.is_set() and not self._stop.is_set():
-            msg = self.bus.recv(timeout=poll)
-            now = time.monotonic()
-            with self._lock:
-                if msg is not None:
-                    self.handle(msg, now)
-                self.periodic(now)
-
-    def start(self) -> MitEmulator:
-        self._thread = threading.Thread(target=self.serve, name="mit-emulator", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self.plant.close()
-        if self._own_bus:
-            self.bus.shutdown()
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.stop()
-        return False
+    def describe(self) -> str:
+        bus = self.options.bus
+        return (f"{len(self.motors)} MIT-protocol motors (ids {', '.join(str(m.id) for m in self.motors)}) "
+                f"on {bus.get('interface')} {bus.get('channel') or ''}")
 
     # -- frames ------------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float) -> None:
@@ -342,21 +314,7 @@ class MitEmulator:
 
 def serve_until_signalled(cfg, log) -> int:
     """``rtctl emulate`` for a mit_servo run file: its motors until SIGTERM or SIGINT."""
-    import signal
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
-    emulator = MitEmulator(cfg.robot, cfg.loop.period, cfg.driver.params)
-    try:
-        log(f"emulating {len(emulator.motors)} MIT-protocol motors (ids "
-            f"{', '.join(str(m.id) for m in emulator.motors)}) on {cfg.driver.params.bus.get('interface')} "
-            f"{cfg.driver.params.bus.get('channel') or ''}; stop with SIGTERM or SIGINT")
-        emulator.serve(stop)
-    finally:
-        emulator.stop()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    log(f"emulator stopped after {emulator.steps} steps; frames: {dict(emulator.counters)}")
-    return 0
+    return bus_emulator.serve_until_signalled(MitEmulator(cfg.robot, cfg.loop.period, cfg.driver.params), log)
 
 
 def tracking_figures(config: str, duration: float, overrides: tuple[str, ...] = ()) -> dict:
