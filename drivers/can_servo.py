@@ -54,6 +54,7 @@ import numpy as np
 
 from drivers import cia402 as co
 from drivers.base import Driver, Measurement
+from drivers.can_bus import open_bus, send
 from drivers.cia402_emulator import EmulatorOptions
 from rtctl.errors import ConfigError, DriverError
 from rtctl.robot import Robot
@@ -188,11 +189,7 @@ class CanServo(Driver):
     # ================================================================ lifecycle hooks
     def _open(self) -> None:
         if self.bus is None:
-            try:
-                self.bus = can.Bus(**bus_kwargs(self.options.bus))
-            except (can.CanError, OSError, ValueError, TypeError, ImportError, NotImplementedError) as exc:
-                raise DriverError(f"can_servo: cannot open the CAN bus {bus_kwargs(self.options.bus)}: {exc}") \
-                    from exc
+            self.bus = open_bus(self.options.bus, "can_servo")
         try:
             self._configure()
         except BaseException:
@@ -449,15 +446,7 @@ class CanServo(Driver):
             self._next_heartbeat = now + self.options.master_heartbeat_ms / 1000.0
 
     def _send(self, cob_id: int, data: bytes, quiet: bool = False) -> bool:
-        """Send one frame; a failure latches a bus fault (unless ``quiet``, in the safe stop)."""
-        try:
-            self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
-            return True
-        except (can.CanError, OSError) as exc:
-            self.counters["send_failed"] += 1
-            if not quiet:
-                self._latch_fault(f"CAN bus error: cannot send frame 0x{cob_id:03X}: {exc}")
-            return False
+        return send(self, cob_id, data, quiet)
 
 
 class _DriveSetup:

@@ -49,6 +49,7 @@ import numpy as np
 from drivers import cia402 as co
 from drivers import mit
 from drivers.base import Driver, Measurement
+from drivers.can_bus import open_bus, send
 from drivers.mit_emulator import MitEmulatorOptions
 from rtctl.errors import ConfigError, DriverError
 from rtctl.robot import Robot
@@ -144,10 +145,7 @@ class MitServo(Driver):
     # ================================================================ lifecycle
     def _open(self) -> None:
         if self.bus is None:
-            try:
-                self.bus = can.Bus(**dict(self.options.bus))
-            except Exception as exc:   # python-can raises many kinds for a bad bus
-                raise DriverError(f"mit_servo: cannot open the CAN bus {dict(self.options.bus)}: {exc}") from exc
+            self.bus = open_bus(self.options.bus, "mit_servo")
         try:
             self._enter_motor_mode()
         except BaseException:
@@ -308,11 +306,4 @@ class MitServo(Driver):
 
     # ================================================================ sending
     def _send(self, can_id: int, data: bytes, quiet: bool = False) -> bool:
-        try:
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
-            return True
-        except (can.CanError, OSError) as exc:
-            self.counters["send_failed"] += 1
-            if not quiet:
-                self._latch_fault(f"CAN bus error: cannot send frame 0x{can_id:03X}: {exc}")
-            return False
+        return send(self, can_id, data, quiet)
