@@ -1,4 +1,4 @@
-# rtctl's default DNBS for arm A (docs/tracking.md): the paper's two EKF-trained
+# rtctl's hand-designed DNBS for arm A (docs/tracking.md): the paper's two EKF-trained
 # HONNs per joint, with the error conventions and EKF values that make them track.
 # - e1_rate: ahead -- alpha is trained on e1 + tau (r(k) - r(k-1)) / T with r the
 #   look-ahead error x1d(k+2) - x1(k): the sum of that term hands alpha the
@@ -6,13 +6,21 @@
 # - u is trained on e2 + tau2 de2/T: the velocity loop's damping;
 # - R << H'PH, so one EKF step moves the output by eta g e (g = error_gain): the
 #   constant node is an integrator of known gain, designed on a linear model;
-# - high-order terms only of clean inputs (alpha: x1, x1d(k+2); u: powers of
-#   tanh(x1), the gravity shape), slowly drifting (q_terms), small P(0);
+# - u's high-order terms: powers of tanh(x1) (the gravity shape) and tanh(c alpha),
+#   a smooth sign of the commanded velocity that learns the Coulomb friction the
+#   integrator would otherwise rebuild at every reversal.  Their P(0) is about the
+#   constant node's Q, so the constant node keeps the integral action and the terms
+#   learn what tells them apart; a small Q floor, a leak (sigma-modification) and a
+#   bound on each term's weight (projection) stop the drift that the loop's correlated
+#   errors give their estimates (the constant node and tanh(c alpha) run away together
+#   on slow trajectories and with encoder noise, unbounded);
+# - alpha's terms learn a little, then stop (Q 0): left to drift (Q > 0) they grow a
+#   proportional gain on the position error, in a direction no data hold back, until
+#   the loop goes unstable after some minutes (docs/tracking.md);
 # - error and output limits (anti-windup) for set-point steps and saturation.
-# Arm A, paper trajectories, 20 s, cold start: RMS 1.7e-5 / 2.3e-4 rad, no
-# saturation; stable with 2 kg payload, 2x friction, 3 counts of noise, set-point
-# steps, other trajectories. Unstable-free but poor with a one-tick delay (see
-# dnbs_bus.yaml). Tuned for arm A (Pelican: dnbs_pelican.yaml).
+# Joint 2's loop gains are those rtctl tune found for it (dnbs_tuned.yaml's history).
+# Arm A, paper trajectories, 20 s, cold start: see docs/tracking.md. Tuned for arm A
+# (Pelican: dnbs_pelican.yaml; a one-tick delay: dnbs_bus.yaml).
 type: dnbs
 e2_sign: consistent
 train_first: true
@@ -23,8 +31,9 @@ joints:
       exponents: [[0, 0], [1, 0], [0, 1]]
       scale: [1.0, 1.0]
       p0: 0.3
+      p0_terms: 1.0e-3      # the tanh terms: small P(0) and no drift, see the header
       q: 1.0e-3             # constant node: the integrator's drift
-      q_terms: 1.0e-5       # the tanh terms
+      q_terms: 0.0
       r: 1.0e-6
       eta: 1.0
       error_gain: 20.8      # 1/s per rad and tick
@@ -33,11 +42,14 @@ joints:
       output_limit: 3.0     # rad/s
       init_scale: 0.02
     u:                      # joint 1, torque; inputs [x1, x2, alpha]
-      exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]
-      scale: [1.0, 1.0, 1.0]
+      exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [0, 0, 1]]
+      scale: [1.0, 1.0, 300.0]    # tanh(300 alpha): the sign of alpha beyond ~5 mrad/s
       p0: 0.3
+      p0_terms: 1.0e-3      # P(0) of the terms ~ the constant node's Q: they learn over many reversals
       q: 1.0e-3
-      q_terms: 1.0e-5
+      q_terms: 1.0e-8       # 1e-5 of the constant node's: a floor so that they keep learning
+      leak_terms: 0.04      # 1/s: the terms forget over ~25 s, which slows their drift
+      bound_terms: 15.0     # Nm, 10 % of the drive's torque: what a learned correction may add
       r: 1.0e-6
       eta: 1.0
       error_gain: 37.2      # Nm per rad/s and tick
@@ -49,25 +61,29 @@ joints:
       exponents: [[0, 0], [1, 0], [0, 1]]
       scale: [1.0, 1.0]
       p0: 0.3
-      q: 1.0e-3
-      q_terms: 1.0e-5
+      p0_terms: 1.0e-3
+      q: 0.0956306
+      q_terms: 0.0
       r: 1.0e-6
       eta: 1.0
-      error_gain: 11.0
-      error_rate: 0.0364    # 2 * 11 * 0.0364 = 0.80 of the reference velocity
+      error_gain: 11.6235
+      error_rate: 0.0422902 # 2 * 11.6 * 0.0423 = 0.98 of the reference velocity
       error_limit: 0.05
       output_limit: 5.0
       init_scale: 0.02
     u:                      # joint 2, torque
-      exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]
-      scale: [1.0, 1.0, 1.0]
+      exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [0, 0, 1]]
+      scale: [1.0, 1.0, 30.0]     # tanh(30 alpha): joint 2 moves 2.5x faster, noisier alpha
       p0: 0.3
-      q: 1.0e-3
-      q_terms: 1.0e-5
+      p0_terms: 0.1         # ~ the constant node's Q, as joint 1
+      q: 0.0874818
+      q_terms: 1.0e-6
+      leak_terms: 0.04
+      bound_terms: 1.5      # Nm, 10 % of the drive's torque
       r: 1.0e-6
       eta: 1.0
-      error_gain: 1.11
-      error_rate: 0.0743
+      error_gain: 0.701662
+      error_rate: 0.117451
       error_limit: 0.5
       output_limit: 15.0    # Nm, the elbow drive's limit
       init_scale: 0.02

@@ -41,7 +41,7 @@ E2_SIGNS = {"consistent": 1.0, "paper": -1.0}
 HYPER_Q, HYPER_R, HYPER_ETA, HYPER_GAIN, HYPER_RATE, HYPER_LIMIT, HYPER_OUT = range(7)
 HYPER_LAST, HYPER_SAT = 7, 8          # state: last error, output saturation last tick (-1, 0, 1)
 IN_SCALE, IN_OFFSET, IN_Z, IN_TANH = 0, 1, 2, 3
-NODE_S, NODE_K, NODE_Q = 0, 1, 2
+NODE_S, NODE_K, NODE_Q, NODE_LEAK, NODE_BOUND = 0, 1, 2, 3, 4
 ALPHA_INPUTS, U_INPUTS = 2, 3
 
 
@@ -69,6 +69,18 @@ class Network:
     offset: tuple[float, ...] | None = param(
         None, doc="per-input offset o_j in tanh(c_j (z_j - o_j)), the centre of the input's range; "
                   "none: 0 for every input, as in the paper", unit="input unit")
+    p0_terms: float | None = param(None, doc="P(0) for the nodes other than the constant one: how much of the "
+                                             "first corrections they take (a small value leaves the integral "
+                                             "action to the constant node until the data tell the terms "
+                                             "apart); none: p0 for every node, as in the paper", gt=0)
+    leak_terms: float = param(0.0, doc="sigma: the nodes other than the constant one lose sigma T of their "
+                                       "weight every tick (sigma-modification, Ioannou & Kokotovic): "
+                                       "bounds the slow drift a closed loop's correlated errors give "
+                                       "their estimate; 0 = no leak, as in the paper", unit="1/s", ge=0)
+    bound_terms: float | None = param(None, doc="|w| of each node other than the constant one is kept "
+                                                "within this bound (parameter projection): the most a "
+                                                "learned correction may add, in output units; none: "
+                                                "unbounded, as in the paper", unit="output unit", gt=0)
     q_terms: float | None = param(None, doc="Q for the nodes other than the constant one: how fast the "
                                             "high-order terms' weights may drift (the constant node's, q, "
                                             "carries the integral action); none: q for every node, as in "
@@ -111,15 +123,18 @@ class Params:
 
 
 @njit(cache=True)
-def _train(w, P, S, e, rate_of, hyper, K, Q, blocked):
+def _train(w, P, S, e, rate_of, hyper, N, blocked):
     """Eqs. 14-16 with H = S on the filtered error e + (tau / T) (r(k) - r(k-1)),
     e and r first clipped to +-error_limit, in the network's output units.
 
     r = ``rate_of`` is e itself or, for alpha with ``e1_rate: ahead``, the
     look-ahead error; ``hyper[HYPER_LAST]`` holds r(k-1) and is updated here.
     No update if ``blocked`` (-1, 0, 1) has the filtered error's sign: the
-    output is saturated that way (anti-windup).
+    output is saturated that way (anti-windup).  The leak acts either way.
     """
+    leak = N[NODE_LEAK]
+    for l in range(w.shape[0]):
+        w[l] -= leak[l] * w[l]
     limit = hyper[HYPER_LIMIT]
     e = min(max(e, -limit), limit)
     rate_of = min(max(rate_of, -limit), limit)
@@ -127,7 +142,10 @@ def _train(w, P, S, e, rate_of, hyper, K, Q, blocked):
     hyper[HYPER_LAST] = rate_of
     if blocked * filtered > 0.0:
         return
-    ekf_update(w, P, S, hyper[HYPER_GAIN] * filtered, Q, hyper[HYPER_R], hyper[HYPER_ETA], K)
+    ekf_update(w, P, S, hyper[HYPER_GAIN] * filtered, N[NODE_Q], hyper[HYPER_R], hyper[HYPER_ETA], N[NODE_K])
+    bound = N[NODE_BOUND]
+    for l in range(w.shape[0]):
+        w[l] = min(max(w[l], -bound[l]), bound[l])
 
 
 @njit(cache=True)
@@ -161,14 +179,14 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
 
     Per network: w, P are updated in place (eq. 14, 16); X (4, p) holds the
     input scales and offsets and scratch for z and tanh; Y the
-    hyperparameters and the last error (updated); N (3, L) per node: rows
+    hyperparameters and the last error (updated); N (5, L) per node: rows
     S and K are scratch, on return H = S(z) and the Kalman gain, row Q is
-    Q's diagonal.  With ``train_first`` the
+    Q's diagonal, row LEAK the fraction of the weight lost per tick, row BOUND the bound on |w|.  With ``train_first`` the
     tick's errors train the weights before they are used, so alpha and u
     already respond to e1(k), e2(k); otherwise the outputs use w(k) and the
     update makes w(k+1) for the next tick.
     """
-    S1, K1, Q1, S2, K2, Q2 = N1[NODE_S], N1[NODE_K], N1[NODE_Q], N2[NODE_S], N2[NODE_K], N2[NODE_Q]
+    S1, S2 = N1[NODE_S], N2[NODE_S]
     X1[IN_Z, 0] = x1
     X1[IN_Z, 1] = x1d_ahead
     _features(X1, E1, S1)                                # eq. 25
@@ -177,7 +195,7 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
     # anti-windup: u saturated last tick (or alpha itself) blocks alpha outwards
     block1 = Y2[HYPER_SAT] if Y2[HYPER_SAT] != 0.0 else _saturation(honn_output(w1, S1), Y1[HYPER_OUT])
     if train_first:
-        _train(w1, P1, S1, e1, r1, Y1, K1, Q1, block1)
+        _train(w1, P1, S1, e1, r1, Y1, N1, block1)
     alpha = _clip(honn_output(w1, S1), Y1[HYPER_OUT])    # eq. 24
     X2[IN_Z, 0] = x1
     X2[IN_Z, 1] = x2
@@ -186,11 +204,11 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
     e2 = e2_sign * (alpha - x2)                          # eq. 26, sign per E2_SIGNS
     block2 = _saturation(honn_output(w2, S2), Y2[HYPER_OUT])
     if train_first:
-        _train(w2, P2, S2, e2, e2, Y2, K2, Q2, block2)
+        _train(w2, P2, S2, e2, e2, Y2, N2, block2)
     u = _clip(honn_output(w2, S2), Y2[HYPER_OUT])        # eq. 24
     if not train_first:
-        _train(w1, P1, S1, e1, r1, Y1, K1, Q1, block1)
-        _train(w2, P2, S2, e2, e2, Y2, K2, Q2, block2)
+        _train(w1, P1, S1, e1, r1, Y1, N1, block1)
+        _train(w2, P2, S2, e2, e2, Y2, N2, block2)
     Y2[HYPER_SAT] = _saturation(u, Y2[HYPER_OUT])
     return u
 
@@ -204,7 +222,7 @@ def dnbs_step(q, dq, ref, tau, e2_sign, train_first, rate_ahead,
     is W1[i, :L1[i]], P1[i, :L1[i], :L1[i]], E1[i, :L1[i]], X1[i] (inputs:
     scale, offset, z, tanh), Y1[i] (hyperparameters [Q, R, eta, error gain,
     error rate / T, error limit, output limit], the last error and the
-    output's saturation), N1[i, :, :L1[i]] (S, K and Q's diagonal per node);
+    output's saturation), N1[i, :, :L1[i]] (S, K, Q's diagonal, leak and bound per node);
     the same for network 2.
     """
     for i in range(q.shape[0]):
@@ -282,12 +300,18 @@ class _Bank:
         self.W = np.zeros((n, lmax))
         self.P = np.zeros((n, lmax, lmax))
         self.W0 = np.zeros((n, lmax))
-        self.N = np.zeros((n, 3, lmax))
-        self.S, self.K, self.Q = self.N[:, NODE_S], self.N[:, NODE_K], self.N[:, NODE_Q]
-        for i, net in enumerate(nets):   # Q's diagonal: q on the constant node, q_terms elsewhere
-            constant = self.E[i, :self.L[i]].sum(axis=1) == 0
-            q_terms = net.q if net.q_terms is None else net.q_terms
-            self.Q[i, :self.L[i]] = np.where(constant, net.q, q_terms)
+        self.P0 = np.zeros((n, lmax))
+        self.N = np.zeros((n, 5, lmax))
+        self.S, self.K, self.Q, self.leak, self.bound = (
+            self.N[:, k] for k in (NODE_S, NODE_K, NODE_Q, NODE_LEAK, NODE_BOUND))
+        self.bound[:] = np.inf
+        for i, net in enumerate(nets):   # per node: the constant node's value, or the terms'
+            n_i = self.L[i]
+            constant = self.E[i, :n_i].sum(axis=1) == 0
+            self.P0[i, :n_i] = np.where(constant, net.p0, net.p0 if net.p0_terms is None else net.p0_terms)
+            self.Q[i, :n_i] = np.where(constant, net.q, net.q if net.q_terms is None else net.q_terms)
+            self.leak[i, :n_i] = np.where(constant, 0.0, net.leak_terms * period)
+            self.bound[i, :n_i] = np.where(constant, np.inf, np.inf if net.bound_terms is None else net.bound_terms)
 
     def args(self):
         return self.L, self.W, self.P, self.E, self.X, self.hyper, self.N
@@ -297,8 +321,8 @@ class _Bank:
         self.last[:] = 0.0    # at rest on the reference: no error before tick 0
         self.hyper[:, HYPER_SAT] = 0.0
         self.P[:] = 0.0
-        for i, net in enumerate(self.nets):
-            self.P[i, :self.L[i], :self.L[i]] = net.p0 * np.eye(self.L[i])  # P(0) diagonal
+        for i in range(len(self.nets)):
+            self.P[i, :self.L[i], :self.L[i]] = np.diag(self.P0[i, :self.L[i]])  # P(0) diagonal
 
 
 class DNBS(Controller):
