@@ -46,6 +46,9 @@ class Net:
     last_error: float = 0.0           # e(k-1), 0 before the first tick
     error_limit: float = np.inf
     q_terms: float | None = None      # Q of the non-constant nodes (None: q)
+    leak_ticks: float = 0.0           # sigma T: the share of a term's weight lost per tick
+    bound_terms: float = np.inf       # |w| of a term kept within this
+    kappa: float = 1.0                # alpha: the look-ahead step's weight in r
     output_limit: float = np.inf
     saturated: float = 0.0            # -1, 0, 1: the output's side at its limit last tick (network 2)
 
@@ -59,44 +62,50 @@ class Net:
         """-1, 0, 1: where y stands against +-output_limit."""
         return 1.0 if y >= self.output_limit else (-1.0 if y <= -self.output_limit else 0.0)
 
-    def train(self, z, e, rate_of=None, blocked=0.0):
-        """EKF step on the filtered error g (e(k) + (tau / T)(r(k) - r(k-1))), r = rate_of or e,
-        e and r clipped to +-error_limit; none if the filtered error has the sign of ``blocked``."""
-        r = e if rate_of is None else rate_of
-        e, r = np.clip(e, -self.error_limit, self.error_limit), np.clip(r, -self.error_limit, self.error_limit)
+    def terms(self):
+        """True for every node but the constant one."""
+        return np.asarray(self.exponents).sum(axis=1) != 0
+
+    def train(self, z, e, step=0.0, blocked=0.0):
+        """The terms leak; then an EKF step on the filtered error g (e(k) + (tau / T)(r(k) - r(k-1))),
+        e clipped to +-error_limit and r = e + step; none if the filtered error has the sign of
+        ``blocked``; then the terms' weights are kept within +-bound_terms."""
+        self.w = np.where(self.terms(), self.w * (1.0 - self.leak_ticks), self.w)
+        e = np.clip(e, -self.error_limit, self.error_limit)
+        r = e + step
         H = honn_regressor(z, self.scale, self.exponents, self.offset)   # H = dS^T w / dw = S
         filtered = e + self.error_rate_ticks * (r - self.last_error)
         self.last_error = r
         if blocked * filtered > 0:
             return
-        q = np.where(np.asarray(self.exponents).sum(axis=1) == 0, self.q,
-                     self.q if self.q_terms is None else self.q_terms)    # Q's diagonal
+        q = np.where(self.terms(), self.q if self.q_terms is None else self.q_terms, self.q)   # Q's diagonal
         self.w, self.P, _ = ekf_step(self.w, self.P, H, self.error_gain * filtered, q, self.r, self.eta)
+        self.w = np.where(self.terms(), np.clip(self.w, -self.bound_terms, self.bound_terms), self.w)
 
 
 def joint_step(net1: Net, net2: Net, x1, x2, x1d, x1d_ahead, e2_sign=1.0, train_first=True, rate_ahead=False):
     """One joint's torque u(k) (eqs. 24-26); trains both networks in place.
 
     e2 = e2_sign * (alpha - x2): +1 the consistent sign, -1 the paper's x2 - alpha.
-    rate_ahead: alpha's error-rate term differences x1d(k+2) - x1(k) instead of e1.
+    rate_ahead: alpha's error-rate term differences e1 + kappa (x1d(k+2) - x1d(k)) instead of e1.
     """
     z1 = np.array([x1, x1d_ahead])             # eq. 25
     e1 = x1d - x1                              # eq. 26
-    r1 = x1d_ahead - x1 if rate_ahead else e1
+    step1 = net1.kappa * (x1d_ahead - x1d) if rate_ahead else 0.0
     # anti-windup: u at its limit last tick (else alpha at its own) stops alpha's training outwards
     block1 = net2.saturated if net2.saturated != 0 else net1.side(net1.raw_output(z1))
     if train_first:
-        net1.train(z1, e1, r1, block1)
+        net1.train(z1, e1, step1, block1)
     alpha = net1.output(z1)                    # eq. 24
     z2 = np.array([x1, x2, alpha])             # eq. 25
     e2 = e2_sign * (alpha - x2)                # eq. 26
     block2 = net2.side(net2.raw_output(z2))
     if train_first:
-        net2.train(z2, e2, None, block2)
+        net2.train(z2, e2, 0.0, block2)
     u = net2.output(z2)                        # eq. 24
     if not train_first:
-        net1.train(z1, e1, r1, block1)
-        net2.train(z2, e2, None, block2)
+        net1.train(z1, e1, step1, block1)
+        net2.train(z2, e2, 0.0, block2)
     net2.saturated = net2.side(u)
     return u
 
@@ -112,6 +121,9 @@ def nets_from_controller(c, i):
                        error_rate_ticks=cfg.error_rate / c.period, last_error=float(bank.last[i, 0]),
                        error_limit=np.inf if cfg.error_limit is None else cfg.error_limit,
                        output_limit=np.inf if cfg.output_limit is None else cfg.output_limit, q_terms=cfg.q_terms,
+                       leak_ticks=cfg.leak_terms * c.period,
+                       bound_terms=np.inf if cfg.bound_terms is None else cfg.bound_terms,
+                       kappa=1.0 if cfg.feedforward is None else cfg.feedforward / (2 * cfg.error_gain * cfg.error_rate),
                        saturated=float(bank.hyper[i, -1])))
     return out
 

@@ -29,9 +29,11 @@ def net(**kw):
 
 
 def params(n=2, **kw):
-    joints = [JointNetworks(net(terms="degree2", scale=(0.7, 1.3), offset=(0.3, -0.2), error_rate=0.01),
+    joints = [JointNetworks(net(terms="degree2", scale=(0.7, 1.3), offset=(0.3, -0.2), error_rate=0.01,
+                                feedforward=0.7, p0_terms=0.5, error_limit=0.4),
                             net(terms="degree2", scale=(1.0, 0.2, 0.4), error_gain=40.0, error_rate=0.05,
-                                error_limit=1.5, output_limit=2.0, q_terms=1e-3))]
+                                error_limit=1.5, output_limit=2.0, q_terms=1e-3, p0_terms=1.0,
+                                leak_terms=2.0, bound_terms=0.3))]
     joints += [JointNetworks(net(terms="degree1", error_limit=0.05, output_limit=0.5),
                              net(exponents=((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (0, 3, 0)),
                                  offset=(0.5, 0.0, -1.0)))]
@@ -150,7 +152,12 @@ def test_reset_restores_the_initial_weights_and_covariance():
     c.reset()
     for key, value in initial.items():
         assert (c.state_dict()[key] == value).all()
-    np.testing.assert_array_equal(initial["joint0.P1"], 10.0 * np.eye(6))
+    np.testing.assert_array_equal(initial["joint1.P1"], 10.0 * np.eye(3))
+
+
+def test_p0_terms_sets_the_initial_covariance_of_every_node_but_the_constant():
+    c = DNBS(arm(), params(), T)
+    np.testing.assert_array_equal(c.state_dict()["joint0.P1"], np.diag([10.0] + [0.5] * 5))
 
 
 def test_warmup_leaves_the_initial_state():
@@ -190,7 +197,10 @@ def test_e2_sign_conventions_train_network_2_in_opposite_directions():
     # velocity below alpha: the consistent sign raises the trained torque, the paper's lowers it
     steps = {}
     for sign in ("consistent", "paper"):
-        c = DNBS(arm(), params(e2_sign=sign), T)
+        p = params(e2_sign=sign)
+        j0 = p.joints[0]   # without the leak and the bound, which act whatever the error's sign
+        p = replace(p, joints=(replace(j0, u=replace(j0.u, leak_terms=0.0, bound_terms=None)),) + p.joints[1:])
+        c = DNBS(arm(), p, T)
         w_before = c.state_dict()["joint0.w2"]
         q, dq, ref = np.zeros(2), np.full(2, -5.0), np.zeros((2, REF_WIDTH))
         c.step(q, dq, ref, np.zeros(2))

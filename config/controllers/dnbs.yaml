@@ -7,7 +7,8 @@
 # - R << H'PH, so one EKF step moves the output by eta g e (g = error_gain): the
 #   constant node is an integrator of known gain, designed on a linear model;
 # - u's high-order terms: powers of tanh(x1) (the gravity shape) and tanh(c alpha),
-#   a smooth sign of the commanded velocity that learns the Coulomb friction the
+#   cubed, a smooth sign of the commanded velocity, flat where alpha is within its
+#   noise (at rest the plain tanh chatters), which learns the Coulomb friction the
 #   integrator would otherwise rebuild at every reversal.  Their P(0) is about the
 #   constant node's Q, so the constant node keeps the integral action and the terms
 #   learn what tells them apart; a small Q floor, a leak (sigma-modification) and a
@@ -42,8 +43,8 @@ joints:
       output_limit: 3.0     # rad/s
       init_scale: 0.02
     u:                      # joint 1, torque; inputs [x1, x2, alpha]
-      exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [0, 0, 1]]
-      scale: [1.0, 1.0, 300.0]    # tanh(300 alpha): the sign of alpha beyond ~5 mrad/s
+      exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [0, 0, 3]]
+      scale: [1.0, 1.0, 300.0]    # tanh(300 alpha)^3: the sign of alpha beyond ~5 mrad/s, flat inside
       p0: 0.3
       p0_terms: 1.0e-3      # P(0) of the terms ~ the constant node's Q: they learn over many reversals
       q: 1.0e-3
@@ -72,8 +73,8 @@ joints:
       output_limit: 5.0
       init_scale: 0.02
     u:                      # joint 2, torque
-      exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [0, 0, 1]]
-      scale: [1.0, 1.0, 30.0]     # tanh(30 alpha): joint 2 moves 2.5x faster, noisier alpha
+      exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [0, 0, 3]]
+      scale: [1.0, 1.0, 30.0]     # tanh(30 alpha)^3: joint 2 moves 2.5x faster, its alpha is noisier
       p0: 0.3
       p0_terms: 0.1         # ~ the constant node's Q, as joint 1
       q: 0.0874818

@@ -1,7 +1,10 @@
 # Search space for DNBS on arm A through a drive bus (one-tick delay, 2 counts of
-# noise), the same scenarios and budget as config/tuning/pid_bus.yaml: the error gains (integrator gains of the constant nodes)
-# and the error-rate time constants (the damping) of both networks of both joints,
-# log-uniform within a factor of 3 of the profile's values.
+# noise), with the scenarios and the budget of config/tuning/pid_bus.yaml.  As the
+# PID's search is over its six gains around the hand-tuned pid_bus.yaml, this one is
+# over the cascade's loop gains around dnbs_bus.yaml (those same hand-tuned gains,
+# carried over): per joint, each network's error gain (its constant node's
+# integrator gain) and error-rate time constant, log-uniform within 5x.  The
+# feedforward (1) and the learned terms' settings stay.
 controller: ../controllers/dnbs_bus.yaml
 duration: 10.0
 budget: 160
@@ -12,11 +15,11 @@ scenarios:
   faster: [driver.actuation_delay_ticks=1, driver.encoder_noise_counts=2, trajectory.joints.0.omega=6.0,
            trajectory.joints.1.omega=1.5]
 parameters:
-  joints.0.alpha.error_gain: {low: 3.9, high: 35.0, log: true}
-  joints.0.alpha.error_rate: {low: 0.0088, high: 0.079, log: true}
-  joints.0.u.error_gain: {low: 1.22, high: 11.0, log: true}
-  joints.0.u.error_rate: {low: 0.0585, high: 0.527, log: true}
-  joints.1.alpha.error_gain: {low: 2.0, high: 18.0, log: true}
-  joints.1.alpha.error_rate: {low: 0.0098, high: 0.088, log: true}
-  joints.1.u.error_gain: {low: 0.356, high: 3.2, log: true}
-  joints.1.u.error_rate: {low: 0.01, high: 0.09, log: true}
+  joints.0.alpha.error_gain: {low: 0.2, high: 5.0, log: true}
+  joints.0.alpha.error_rate: {low: 0.063, high: 1.0, log: true}
+  joints.0.u.error_gain: {low: 0.55, high: 14.0, log: true}
+  joints.0.u.error_rate: {low: 0.027, high: 0.67, log: true}
+  joints.1.alpha.error_gain: {low: 0.19, high: 4.7, log: true}
+  joints.1.alpha.error_rate: {low: 0.097, high: 1.0, log: true}
+  joints.1.u.error_gain: {low: 0.019, high: 0.48, log: true}
+  joints.1.u.error_rate: {low: 0.042, high: 1.0, log: true}

@@ -38,8 +38,8 @@ E2_SIGNS = {"consistent": 1.0, "paper": -1.0}
 """e2 = sign * (alpha - x2): "consistent" trains u to raise x2 towards alpha;
 "paper" is eq. 26 as printed, x2 - alpha, which trains it the other way."""
 
-HYPER_Q, HYPER_R, HYPER_ETA, HYPER_GAIN, HYPER_RATE, HYPER_LIMIT, HYPER_OUT = range(7)
-HYPER_LAST, HYPER_SAT = 7, 8          # state: last error, output saturation last tick (-1, 0, 1)
+HYPER_Q, HYPER_R, HYPER_ETA, HYPER_GAIN, HYPER_RATE, HYPER_LIMIT, HYPER_OUT, HYPER_AHEAD = range(8)
+HYPER_LAST, HYPER_SAT = 8, 9          # state: last error, output saturation last tick (-1, 0, 1)
 IN_SCALE, IN_OFFSET, IN_Z, IN_TANH = 0, 1, 2, 3
 NODE_S, NODE_K, NODE_Q, NODE_LEAK, NODE_BOUND = 0, 1, 2, 3, 4
 ALPHA_INPUTS, U_INPUTS = 2, 3
@@ -88,6 +88,11 @@ class Network:
     error_rate: float = param(0.0, doc="tau: the EKF is trained on e(k) + tau (e(k) - e(k-1)) / T instead of "
                                        "e(k) (a filtered error, which gives the loop its damping; "
                                        "0 = the paper's e(k)); typically 0.01-0.2 s", unit="s", ge=0, le=1.0)
+    feedforward: float | None = param(
+        None, doc="alpha only, with e1_rate ahead: the fraction rho of the reference's velocity that the "
+                  "rate term hands alpha, whatever its position gain g tau / T: the rate term differences "
+                  "r = e1 + kappa (x1d(k+2) - x1d(k)), kappa = rho / (2 g tau); none: kappa = 1, "
+                  "r = x1d(k+2) - x1(k) and rho = 2 g tau", ge=0)
     error_limit: float | None = param(
         None, doc="clip the training error (and what its rate term differences) to +-limit (alpha: rad, "
                   "u: rad/s), bounding the updates after a set-point step; none: unclipped, as in the paper",
@@ -123,12 +128,14 @@ class Params:
 
 
 @njit(cache=True)
-def _train(w, P, S, e, rate_of, hyper, N, blocked):
+def _train(w, P, S, e, step, hyper, N, blocked):
     """Eqs. 14-16 with H = S on the filtered error e + (tau / T) (r(k) - r(k-1)),
-    e and r first clipped to +-error_limit, in the network's output units.
+    in the network's output units, e first clipped to +-error_limit.
 
-    r = ``rate_of`` is e itself or, for alpha with ``e1_rate: ahead``, the
-    look-ahead error; ``hyper[HYPER_LAST]`` holds r(k-1) and is updated here.
+    r = e + ``step``: for alpha with ``e1_rate: ahead`` the step is kappa
+    times the reference's look-ahead step x1d(k+2) - x1d(k) (not clipped: it
+    carries the reference velocity), otherwise 0; ``hyper[HYPER_LAST]`` holds
+    r(k-1) and is updated here.
     No update if ``blocked`` (-1, 0, 1) has the filtered error's sign: the
     output is saturated that way (anti-windup).  The leak acts either way.
     """
@@ -137,9 +144,9 @@ def _train(w, P, S, e, rate_of, hyper, N, blocked):
         w[l] -= leak[l] * w[l]
     limit = hyper[HYPER_LIMIT]
     e = min(max(e, -limit), limit)
-    rate_of = min(max(rate_of, -limit), limit)
-    filtered = e + hyper[HYPER_RATE] * (rate_of - hyper[HYPER_LAST])
-    hyper[HYPER_LAST] = rate_of
+    r = e + step
+    filtered = e + hyper[HYPER_RATE] * (r - hyper[HYPER_LAST])
+    hyper[HYPER_LAST] = r
     if blocked * filtered > 0.0:
         return
     ekf_update(w, P, S, hyper[HYPER_GAIN] * filtered, N[NODE_Q], hyper[HYPER_R], hyper[HYPER_ETA], N[NODE_K])
@@ -191,11 +198,11 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
     X1[IN_Z, 1] = x1d_ahead
     _features(X1, E1, S1)                                # eq. 25
     e1 = x1d - x1                                        # eq. 26
-    r1 = x1d_ahead - x1 if rate_ahead else e1            # what e1's rate term differences
+    step1 = Y1[HYPER_AHEAD] * (x1d_ahead - x1d) if rate_ahead else 0.0   # the look-ahead in e1's rate term
     # anti-windup: u saturated last tick (or alpha itself) blocks alpha outwards
     block1 = Y2[HYPER_SAT] if Y2[HYPER_SAT] != 0.0 else _saturation(honn_output(w1, S1), Y1[HYPER_OUT])
     if train_first:
-        _train(w1, P1, S1, e1, r1, Y1, N1, block1)
+        _train(w1, P1, S1, e1, step1, Y1, N1, block1)
     alpha = _clip(honn_output(w1, S1), Y1[HYPER_OUT])    # eq. 24
     X2[IN_Z, 0] = x1
     X2[IN_Z, 1] = x2
@@ -204,11 +211,11 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
     e2 = e2_sign * (alpha - x2)                          # eq. 26, sign per E2_SIGNS
     block2 = _saturation(honn_output(w2, S2), Y2[HYPER_OUT])
     if train_first:
-        _train(w2, P2, S2, e2, e2, Y2, N2, block2)
+        _train(w2, P2, S2, e2, 0.0, Y2, N2, block2)
     u = _clip(honn_output(w2, S2), Y2[HYPER_OUT])        # eq. 24
     if not train_first:
-        _train(w1, P1, S1, e1, r1, Y1, N1, block1)
-        _train(w2, P2, S2, e2, e2, Y2, N2, block2)
+        _train(w1, P1, S1, e1, step1, Y1, N1, block1)
+        _train(w2, P2, S2, e2, 0.0, Y2, N2, block2)
     Y2[HYPER_SAT] = _saturation(u, Y2[HYPER_OUT])
     return u
 
@@ -221,7 +228,7 @@ def dnbs_step(q, dq, ref, tau, e2_sign, train_first, rate_ahead,
     Network banks are padded to the largest term set: joint i's network 1
     is W1[i, :L1[i]], P1[i, :L1[i], :L1[i]], E1[i, :L1[i]], X1[i] (inputs:
     scale, offset, z, tanh), Y1[i] (hyperparameters [Q, R, eta, error gain,
-    error rate / T, error limit, output limit], the last error and the
+    error rate / T, error limit, output limit, look-ahead step's kappa], the last error and the
     output's saturation), N1[i, :, :L1[i]] (S, K, Q's diagonal, leak and bound per node);
     the same for network 2.
     """
@@ -276,6 +283,15 @@ def _per_input(values, default: float, n_inputs: int, key: str) -> np.ndarray:
     return np.array(values, dtype=float)
 
 
+def _kappa(net: Network, key: str) -> float:
+    """kappa of the look-ahead step in alpha's rate term (see Network.feedforward)."""
+    if net.feedforward is None:
+        return 1.0
+    if net.error_rate == 0.0:
+        raise ConfigError(f"{key}.feedforward: needs an error_rate > 0 (the rate term carries it)")
+    return net.feedforward / (2.0 * net.error_gain * net.error_rate)
+
+
 class _Bank:
     """One network per joint (all the alpha networks, or all the u networks),
     padded to the largest term set so every array is allocated once."""
@@ -295,7 +311,8 @@ class _Bank:
         self.C, self.O, self.Z, self.T = (self.X[:, k] for k in (IN_SCALE, IN_OFFSET, IN_Z, IN_TANH))
         self.hyper = np.array([[net.q, net.r, net.eta, net.error_gain, net.error_rate / period,
                                 np.inf if net.error_limit is None else net.error_limit,
-                                np.inf if net.output_limit is None else net.output_limit, 0.0, 0.0] for net in nets])
+                                np.inf if net.output_limit is None else net.output_limit,
+                                _kappa(net, key), 0.0, 0.0] for net, key in zip(nets, keys)])
         self.last = self.hyper[:, HYPER_LAST:HYPER_LAST + 1]
         self.W = np.zeros((n, lmax))
         self.P = np.zeros((n, lmax, lmax))
@@ -346,6 +363,9 @@ class DNBS(Controller):
             raise ConfigError(f"controller.joints: {len(params.joints)} values given, "
                               f"the robot has {self.n_joints} joints")
         keys = [f"controller.joints[{i}]" for i in range(self.n_joints)]
+        for key, joint in zip(keys, params.joints):
+            if joint.u.feedforward is not None:
+                raise ConfigError(f"{key}.u.feedforward: only alpha is built on the look-ahead; remove it")
         self.alpha = _Bank([j.alpha for j in params.joints], ALPHA_INPUTS, [k + ".alpha" for k in keys], period)
         self.u = _Bank([j.u for j in params.joints], U_INPUTS, [k + ".u" for k in keys], period)
         self._e2_sign = E2_SIGNS[params.e2_sign]
