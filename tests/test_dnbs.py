@@ -172,10 +172,26 @@ def test_state_dict_round_trip_continues_identically():
     a = DNBS(arm(), params(), T)
     run(a, rng, 100)
     saved = a.state_dict()
-    b = DNBS(arm(), params(seed=99), T)
+    b = DNBS(arm(), params(seed=99, warm_start="all"), T)
     b.load_state(saved)
     inputs = np.random.default_rng(15)
     np.testing.assert_array_equal(run(a, inputs, 50), run(b, np.random.default_rng(15), 50))
+
+
+def test_a_warm_start_of_the_terms_restarts_the_constant_nodes():
+    a = DNBS(arm(), params(), T)
+    run(a, np.random.default_rng(14), 100)
+    b = DNBS(arm(), params(seed=99), T)
+    fresh = b.state_dict()
+    b.load_state(a.state_dict())
+    learned, warm = a.state_dict(), b.state_dict()
+    w = warm["joint0.w2"]          # degree2 of 3 inputs: node 0 is the constant one
+    assert w[0] == fresh["joint0.w2"][0]
+    np.testing.assert_array_equal(w[1:], learned["joint0.w2"][1:])
+    P = warm["joint0.P2"]
+    assert P[0, 0] == fresh["joint0.P2"][0, 0] and not P[0, 1:].any() and not P[1:, 0].any()
+    np.testing.assert_array_equal(P[1:, 1:], learned["joint0.P2"][1:, 1:])
+    assert not warm["joint0.m2"].any()
 
 
 def test_load_state_rejects_a_wrong_shape():
@@ -319,6 +335,56 @@ def test_e1_rate_ahead_differences_the_look_ahead_error():
     ref[0, REF_AHEAD] = 0.2                  # x1d(k) = x1 = 0: e1 = 0, the look-ahead error 0.2
     c.step(np.zeros(1), np.zeros(1), ref, np.zeros(1))
     assert c.alpha.W[0, 0] == pytest.approx(0.2)   # e1 + (tau / T)(0.2 - 0) = 0.2
+
+
+def ahead_joint(**alpha_kw):
+    """One joint, constant-node networks, e1_rate ahead; alpha's network configured by alpha_kw."""
+    alpha = Network(**dict(dict(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0),)), **alpha_kw))
+    u_net = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0, 0),))
+    return DNBS(arm(1), Params(joints=(JointNetworks(alpha, u_net),), e1_rate="ahead"), T)
+
+
+def test_feedforward_hands_alpha_its_share_of_the_reference_velocity_whatever_the_gain():
+    for gain, tau in ((2.0, 0.01), (8.0, 0.05)):
+        c = ahead_joint(error_gain=gain, error_rate=tau, feedforward=0.8)
+        ref = np.zeros((1, REF_WIDTH))
+        ref[0, REF_AHEAD] = 2 * T * 0.5      # the reference moves at 0.5 rad/s; x1 = x1d(k) = 0
+        c.step(np.zeros(1), np.zeros(1), ref, np.zeros(1))
+        assert c.alpha.W[0, 0] == pytest.approx(0.8 * 0.5)
+
+
+def test_the_error_limit_clips_e1_but_not_the_look_ahead_step():
+    c = ahead_joint(error_rate=T, error_limit=0.01)
+    ref = np.zeros((1, REF_WIDTH))
+    ref[0, REF_AHEAD] = 0.2                  # e1 = 0, a look-ahead step of 0.2 rad
+    c.step(np.zeros(1), np.zeros(1), ref, np.zeros(1))
+    assert c.alpha.W[0, 0] == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("where, key", [("u", "u.feedforward"), ("alpha", "alpha.feedforward")])
+def test_a_feedforward_without_a_rate_term_or_on_u_is_refused(where, key):
+    p = params()
+    j = p.joints[1]                          # its networks have no error_rate
+    net = replace(getattr(j, where), feedforward=0.5)
+    with pytest.raises(ConfigError, match=rf"controller\.joints\[1\]\.{key}"):
+        DNBS(arm(), replace(p, joints=(p.joints[0], replace(j, **{where: net}))), T)
+
+
+def test_the_leak_shrinks_the_terms_weights_but_not_the_constant_nodes():
+    p = params()
+    j = p.joints[1]                          # alpha: degree1, constant node first
+    c = DNBS(arm(), replace(p, joints=(p.joints[0], replace(j, alpha=replace(j.alpha, eta=0.0, leak_terms=4.0)))), T)
+    w0 = c.alpha.W[1, :3].copy()
+    c.step(np.zeros(2), np.zeros(2), np.zeros((2, REF_WIDTH)), np.zeros(2))   # eta 0: only the leak acts
+    np.testing.assert_allclose(c.alpha.W[1, :3], w0 * [1.0, 1 - 4.0 * T, 1 - 4.0 * T], rtol=1e-12)
+
+
+def test_the_bound_holds_every_term_weight_but_not_the_constant_nodes():
+    c = DNBS(arm(), params(), T)             # joint 0's u: bound_terms 0.3, error gain 40
+    run(c, np.random.default_rng(21), 300)
+    w = c.u.W[0, :c.u.L[0]]
+    assert np.abs(w[1:]).max() == pytest.approx(0.3)
+    assert abs(w[0]) > 0.3
 
 
 def test_offset_centres_the_input_inside_tanh():

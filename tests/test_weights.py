@@ -23,10 +23,10 @@ def build(*overrides):
 
 
 def test_saved_weights_load_back_exactly(tmp_path):
-    parts = build()
+    parts = build("controller.warm_start=all")
     runner.execute(parts, save_weights=str(tmp_path / "w.npz"))
     learned = parts.controller.state_dict()
-    fresh = build().controller
+    fresh = build("controller.warm_start=all").controller
     load_weights(tmp_path / "w.npz", fresh)
     restored = fresh.state_dict()
     assert restored.keys() == learned.keys()

@@ -121,6 +121,10 @@ class Params:
     train_first: bool = param(True, doc="train on the tick's errors before computing alpha and u "
                                         "(false: outputs use w(k), as eq. 14 reads most literally)")
     seed: int = param(0, doc="seed of the random initial weights", ge=0)
+    warm_start: str = param("terms", choices=("terms", "all"),
+                            doc="what --load-weights restores: 'terms' the learned terms' weights and "
+                                "covariances, the constant nodes (the integrators, which hold the last "
+                                "run's state of motion) starting afresh; 'all' every weight as saved")
     e1_rate: str = param("now", choices=("now", "ahead"),
                          doc="what alpha's error_rate term differences: 'now' e1 = x1d(k) - x1(k) itself, "
                              "'ahead' the look-ahead error x1d(k+2) - x1(k) (the signal alpha is built on, "
@@ -333,6 +337,18 @@ class _Bank:
     def args(self):
         return self.L, self.W, self.P, self.E, self.X, self.hyper, self.N
 
+    def restart_integrators(self) -> None:
+        """The constant nodes back to their initial weight and variance, uncorrelated with
+        the terms, and no error memory: what a start at rest needs of them."""
+        for i in range(len(self.nets)):
+            n = self.L[i]
+            for c in np.flatnonzero(self.E[i, :n].sum(axis=1) == 0):
+                self.W[i, c] = self.W0[i, c]
+                self.P[i, c, :n] = 0.0
+                self.P[i, :n, c] = 0.0
+                self.P[i, c, c] = self.P0[i, c]
+        self.hyper[:, HYPER_LAST:] = 0.0
+
     def reset(self) -> None:
         self.W[:] = self.W0
         self.last[:] = 0.0    # at rest on the reference: no error before tick 0
@@ -402,7 +418,8 @@ class DNBS(Controller):
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore w1, P1, w2, P2 of every joint (and m1, m2, each network's last
-        error and saturation, zero if absent); ConfigError on a missing key or wrong shape."""
+        error and saturation, zero if absent); ConfigError on a missing key or wrong shape.
+        With ``warm_start: terms`` the constant nodes then restart (see the parameter)."""
         state = {f"joint{i}.m{tag}": np.zeros(2) for i in range(self.n_joints) for tag in "12"} | dict(state)
         for key, current in self.state_dict().items():
             if key not in state:
@@ -416,6 +433,9 @@ class DNBS(Controller):
                 bank.W[i, :n] = state[f"joint{i}.w{tag}"]
                 bank.P[i, :n, :n] = state[f"joint{i}.P{tag}"]
                 bank.hyper[i, HYPER_LAST:] = state[f"joint{i}.m{tag}"]
+        if self.params.warm_start == "terms":
+            self.alpha.restart_integrators()
+            self.u.restart_integrators()
 
     def is_finite(self) -> bool:
         return _all_finite(self.alpha.W, self.alpha.P, self.u.W, self.u.P)
