@@ -1,12 +1,13 @@
 # The paper's experiment on the three-link example arm: nothing in rtctl is
 # written for two joints.  The wrist follows a trajectory of the paper's family.
-# The controller is the decentralized PID: the DNBS profile tuned for arm A does not
-# carry over to this arm (controllers/dnbs_three_link.yaml diverges; see the README).
+# The controller is DNBS with the hand-tuned three-link PID's gains carried over
+# (controllers/dnbs_three_link.yaml): 9.2e-5 / 4.0e-4 / 8.4e-4 rad on pymunk, against
+# the PID's own 1.2e-4 / 4.6e-4 / 1.1e-3 (--set controller=controllers/pid_three_link.yaml).
 name: three_link_demo
 robot: robots/three_link.yaml
 driver:
   backend: pymunk
-controller: controllers/pid_three_link.yaml
+controller: controllers/dnbs_three_link.yaml
 trajectory:
   type: paper
   joints:
