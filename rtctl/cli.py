@@ -35,7 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--realtime", action="store_true", help="keep real-time deadlines on the monotonic clock")
     run.add_argument("--telemetry", metavar="PATH.csv", help="write one CSV row per tick")
     run.add_argument("--summary-json", metavar="PATH", help="write the run's figures as JSON")
-    run.add_argument("--load-weights", metavar="PATH.npz", help="start the controller from saved weights (warm start)")
+    run.add_argument("--load-weights", metavar="PATH.npz",
+                     help="start the controller from saved weights (warm start; DNBS keeps the learned "
+                          "terms and restarts its integrators unless controller.warm_start is 'all')")
     run.add_argument("--save-weights", metavar="PATH.npz", help="save the controller's weights at the end of the run")
 
     check = sub.add_parser("check", help="validate a config without running it")

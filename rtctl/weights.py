@@ -42,7 +42,8 @@ def save_weights(path: str | os.PathLike, controller: Controller) -> None:
 
 
 def load_weights(path: str | os.PathLike, controller: Controller) -> None:
-    """Restore a memory saved by :func:`save_weights` into ``controller``."""
+    """Restore a memory saved by :func:`save_weights` into ``controller`` for a warm
+    start (then :meth:`Controller.start_warm`: DNBS restarts its integrators by default)."""
     try:
         with np.load(path, allow_pickle=False) as archive:
             arrays = {key: archive[key] for key in archive.files}
@@ -63,3 +64,4 @@ def load_weights(path: str | os.PathLike, controller: Controller) -> None:
         controller.load_state(arrays)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+    controller.start_warm()

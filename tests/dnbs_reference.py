@@ -1,7 +1,9 @@
 """The DNBS equations in plain numpy, written from the paper, not from the kernels.
 
 The test oracle for rtctl.honn, rtctl.ekf and rtctl.controllers.dnbs:
-readable, allocating, slow.  Equation numbers are the paper's.
+readable, allocating, slow.  Equation numbers are the paper's.  It takes the
+controller's P(0) and kappa = rho / (2 g tau) as given (nets_from_controller);
+tests of their own in test_dnbs.py check those two.
 """
 from __future__ import annotations
 
@@ -43,7 +45,7 @@ class Net:
     error_gain: float = 1.0
     offset: np.ndarray | None = None
     error_rate_ticks: float = 0.0     # tau / T
-    last_error: float = 0.0           # e(k-1), 0 before the first tick
+    last_error: float = 0.0           # r(k-1) of the rate term, 0 before the first tick
     error_limit: float = np.inf
     q_terms: float | None = None      # Q of the non-constant nodes (None: q)
     leak_ticks: float = 0.0           # sigma T: the share of a term's weight lost per tick
@@ -123,7 +125,8 @@ def nets_from_controller(c, i):
                        output_limit=np.inf if cfg.output_limit is None else cfg.output_limit, q_terms=cfg.q_terms,
                        leak_ticks=cfg.leak_terms * c.period,
                        bound_terms=np.inf if cfg.bound_terms is None else cfg.bound_terms,
-                       kappa=1.0 if cfg.feedforward is None else cfg.feedforward / (2 * cfg.error_gain * cfg.error_rate),
+                       kappa=(1.0 if cfg.feedforward is None
+                              else cfg.feedforward / (2 * cfg.error_gain * cfg.error_rate)),
                        saturated=float(bank.hyper[i, -1])))
     return out
 

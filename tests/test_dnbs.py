@@ -29,14 +29,18 @@ def net(**kw):
 
 
 def params(n=2, **kw):
+    """Two joints unlike each other (term sets of different sizes, so the banks are padded);
+    between them every option of a network is set somewhere."""
+    feedforward = 0.7 if kw.get("e1_rate") == "ahead" else None
     joints = [JointNetworks(net(terms="degree2", scale=(0.7, 1.3), offset=(0.3, -0.2), error_rate=0.01,
-                                feedforward=0.7, p0_terms=0.5, error_limit=0.4),
+                                feedforward=feedforward, p0_terms=0.5, error_limit=0.4),
                             net(terms="degree2", scale=(1.0, 0.2, 0.4), error_gain=40.0, error_rate=0.05,
                                 error_limit=1.5, output_limit=2.0, q_terms=1e-3, p0_terms=1.0,
                                 leak_terms=2.0, bound_terms=0.3))]
-    joints += [JointNetworks(net(terms="degree1", error_limit=0.05, output_limit=0.5),
-                             net(exponents=((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (0, 3, 0)),
-                                 offset=(0.5, 0.0, -1.0)))]
+    # joint 1's u has its constant node in row 3, not row 0
+    joints += [JointNetworks(net(terms="degree1", error_limit=0.05, output_limit=0.5, error_rate=0.02),
+                             net(exponents=((1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0), (1, 1, 1), (0, 3, 0)),
+                                 offset=(0.5, 0.0, -1.0), leak_terms=1.0, bound_terms=0.8))]
     joints += [joints[0]] * (n - 2)
     return Params(joints=tuple(joints), **kw)
 
@@ -172,26 +176,39 @@ def test_state_dict_round_trip_continues_identically():
     a = DNBS(arm(), params(), T)
     run(a, rng, 100)
     saved = a.state_dict()
-    b = DNBS(arm(), params(seed=99, warm_start="all"), T)
+    b = DNBS(arm(), params(seed=99), T)
     b.load_state(saved)
     inputs = np.random.default_rng(15)
     np.testing.assert_array_equal(run(a, inputs, 50), run(b, np.random.default_rng(15), 50))
 
 
-def test_a_warm_start_of_the_terms_restarts_the_constant_nodes():
+@pytest.mark.parametrize("key, constant", [("joint0.w2", 0), ("joint0.w1", 0), ("joint1.w2", 3)])
+def test_a_warm_start_of_the_terms_restarts_the_constant_nodes(key, constant):
     a = DNBS(arm(), params(), T)
     run(a, np.random.default_rng(14), 100)
     b = DNBS(arm(), params(seed=99), T)
     fresh = b.state_dict()
     b.load_state(a.state_dict())
+    b.start_warm()
     learned, warm = a.state_dict(), b.state_dict()
-    w = warm["joint0.w2"]          # degree2 of 3 inputs: node 0 is the constant one
-    assert w[0] == fresh["joint0.w2"][0]
-    np.testing.assert_array_equal(w[1:], learned["joint0.w2"][1:])
-    P = warm["joint0.P2"]
-    assert P[0, 0] == fresh["joint0.P2"][0, 0] and not P[0, 1:].any() and not P[1:, 0].any()
-    np.testing.assert_array_equal(P[1:, 1:], learned["joint0.P2"][1:, 1:])
-    assert not warm["joint0.m2"].any()
+    terms = np.arange(len(warm[key])) != constant
+    assert warm[key][constant] == fresh[key][constant]
+    np.testing.assert_array_equal(warm[key][terms], learned[key][terms])
+    P, P_key = warm[key.replace("w", "P")], key.replace("w", "P")
+    assert P[constant, constant] == fresh[P_key][constant, constant]
+    assert not P[constant, terms].any() and not P[terms, constant].any()
+    np.testing.assert_array_equal(P[np.ix_(terms, terms)], learned[P_key][np.ix_(terms, terms)])
+    assert not warm[key.replace("w", "m")].any()
+
+
+def test_warm_start_all_keeps_every_weight():
+    a = DNBS(arm(), params(), T)
+    run(a, np.random.default_rng(14), 100)
+    b = DNBS(arm(), params(seed=99, warm_start="all"), T)
+    b.load_state(a.state_dict())
+    b.start_warm()
+    for key, value in a.state_dict().items():
+        np.testing.assert_array_equal(b.state_dict()[key], value)
 
 
 def test_load_state_rejects_a_wrong_shape():
@@ -327,7 +344,7 @@ def test_q_terms_sets_q_on_every_node_but_the_constant():
     np.testing.assert_array_equal(c.u.Q[1, :6], [p.joints[1].u.q] * 6)   # q_terms unset: q everywhere
 
 
-def test_e1_rate_ahead_differences_the_look_ahead_error():
+def test_e1_rate_ahead_differences_e1_plus_the_look_ahead_step():
     alpha = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0),), error_rate=T)
     u_net = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0, 0),))
     c = DNBS(arm(1), Params(joints=(JointNetworks(alpha, u_net),), e1_rate="ahead"), T)
@@ -345,7 +362,7 @@ def ahead_joint(**alpha_kw):
 
 
 def test_feedforward_hands_alpha_its_share_of_the_reference_velocity_whatever_the_gain():
-    for gain, tau in ((2.0, 0.01), (8.0, 0.05)):
+    for gain, tau in ((2.0, 0.01), (8.0, 0.02)):     # 2 g tau = 0.04, 0.32: neither is 0.8
         c = ahead_joint(error_gain=gain, error_rate=tau, feedforward=0.8)
         ref = np.zeros((1, REF_WIDTH))
         ref[0, REF_AHEAD] = 2 * T * 0.5      # the reference moves at 0.5 rad/s; x1 = x1d(k) = 0
@@ -361,13 +378,22 @@ def test_the_error_limit_clips_e1_but_not_the_look_ahead_step():
     assert c.alpha.W[0, 0] == pytest.approx(0.2)
 
 
-@pytest.mark.parametrize("where, key", [("u", "u.feedforward"), ("alpha", "alpha.feedforward")])
-def test_a_feedforward_without_a_rate_term_or_on_u_is_refused(where, key):
-    p = params()
-    j = p.joints[1]                          # its networks have no error_rate
-    net = replace(getattr(j, where), feedforward=0.5)
-    with pytest.raises(ConfigError, match=rf"controller\.joints\[1\]\.{key}"):
+@pytest.mark.parametrize("where, e1_rate, reason", [("u", "ahead", "only alpha"),
+                                                     ("alpha", "ahead", "needs an error_rate"),
+                                                     ("alpha", "now", "needs e1_rate: ahead")])
+def test_a_feedforward_that_cannot_act_is_refused(where, e1_rate, reason):
+    p = params(e1_rate=e1_rate)
+    j = p.joints[1]
+    net = replace(getattr(j, where), feedforward=0.5, error_rate=0.0 if reason == "needs an error_rate" else 0.02)
+    with pytest.raises(ConfigError, match=rf"controller\.joints\[1\]\.{where}\.feedforward: .*{reason}"):
         DNBS(arm(), replace(p, joints=(p.joints[0], replace(j, **{where: net}))), T)
+
+
+def test_a_leak_of_the_whole_weight_per_tick_is_refused():
+    p = params()
+    j = p.joints[0]
+    with pytest.raises(ConfigError, match=r"controller\.joints\[0\]\.u\.leak_terms: 500.0 1/s"):
+        DNBS(arm(), replace(p, joints=(replace(j, u=replace(j.u, leak_terms=500.0)), p.joints[1])), T)
 
 
 def test_the_leak_shrinks_the_terms_weights_but_not_the_constant_nodes():

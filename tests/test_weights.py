@@ -34,6 +34,23 @@ def test_saved_weights_load_back_exactly(tmp_path):
         np.testing.assert_array_equal(restored[key], learned[key])
 
 
+def test_loading_weights_keeps_dnbs_terms_and_restarts_its_integrators(tmp_path):
+    parts = build()
+    runner.execute(parts, save_weights=str(tmp_path / "w.npz"))
+    learned = parts.controller
+    fresh = build().controller
+    initial = fresh.state_dict()
+    load_weights(tmp_path / "w.npz", fresh)
+    for bank in (fresh.alpha, fresh.u):
+        for i in range(2):
+            n = bank.L[i]
+            constant = bank.E[i, :n].sum(axis=1) == 0
+            source = learned.alpha if bank is fresh.alpha else learned.u
+            np.testing.assert_array_equal(bank.W[i, :n][constant], bank.W0[i, :n][constant])
+            np.testing.assert_array_equal(bank.W[i, :n][~constant], source.W[i, :n][~constant])
+    assert not np.array_equal(fresh.state_dict()["joint0.w2"], initial["joint0.w2"])
+
+
 def test_a_warm_start_computes_tick_0_from_the_saved_weights(tmp_path):
     runner.execute(build(), save_weights=str(tmp_path / "w.npz"))
     torques = {}

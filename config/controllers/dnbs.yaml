@@ -1,8 +1,9 @@
 # rtctl's hand-designed DNBS for arm A (docs/tracking.md): the paper's two EKF-trained
 # HONNs per joint, with the error conventions and EKF values that make them track.
 # - e1_rate: ahead -- alpha is trained on e1 + tau (r(k) - r(k-1)) / T with r the
-#   look-ahead error x1d(k+2) - x1(k): the sum of that term hands alpha the
-#   reference's velocity (2 K1 tau ~ 1 of it) instead of waiting for the integral;
+#   look-ahead error e1 + (x1d(k+2) - x1d(k)) = x1d(k+2) - x1(k): the sum of that term
+#   hands alpha the reference's velocity (2 K1 tau ~ 1 of it) instead of waiting for
+#   the integral;
 # - u is trained on e2 + tau2 de2/T: the velocity loop's damping;
 # - R << H'PH, so one EKF step moves the output by eta g e (g = error_gain): the
 #   constant node is an integrator of known gain, designed on a linear model;

@@ -69,6 +69,10 @@ class Controller(ABC):
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore what :meth:`state_dict` returned."""
 
+    def start_warm(self) -> None:
+        """Called after :meth:`load_state` on a warm start (``--load-weights``): adapt the
+        restored memory to a start at rest.  Default: keep it as it is."""
+
     def is_finite(self) -> bool:
         """False once any internal state (weights, covariances) is NaN or infinite."""
         return True

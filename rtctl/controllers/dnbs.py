@@ -9,13 +9,16 @@ online by one EKF each (rtctl.ekf).  Per joint, per tick k (eqs. 24-26):
     e1 = x1d(k) - x1(k)                                  trains network 1
     e2 = alpha - x2(k)  (or the paper's x2 - alpha)      trains network 2
 
-each error (clipped to an optional error limit, plus an optional rate term
-tau de/dt; for alpha optionally the rate of the look-ahead error
-x1d(k+2) - x1(k)) times an error gain (its network's output units per error
-unit) before the EKF (eqs. 14-16).  Outputs may be clipped to a limit, with
-no training outwards while there (anti-windup).  By default a network is trained on the tick's
-error before its output is computed; ``train_first: false`` computes the
-outputs from w(k) and trains after, the most literal reading of eq. 14.
+each error e, clipped to an optional error limit, plus an optional rate term
+tau (r(k) - r(k-1)) / T with r = e (for alpha with ``e1_rate: ahead``,
+r = e1 + kappa (x1d(k+2) - x1d(k)): the reference's look-ahead step, not
+clipped), times an error gain (its network's output units per error unit),
+trains the EKF (eqs. 14-16).  The nodes other than the constant one (the
+"terms") have their own P(0) and Q, may leak and may be bounded.  Outputs may
+be clipped to a limit, with no training outwards while there (anti-windup).
+By default a network is trained on the tick's error before its output is
+computed; ``train_first: false`` computes the outputs from w(k) and trains
+after, the most literal reading of eq. 14.
 :func:`dnbs_joint_step` is one joint's whole law and sees nothing of the
 other joints; :func:`dnbs_step` only hands each joint its own slices.  The
 choices the paper leaves open are in docs/dnbs.md.
@@ -38,8 +41,8 @@ E2_SIGNS = {"consistent": 1.0, "paper": -1.0}
 """e2 = sign * (alpha - x2): "consistent" trains u to raise x2 towards alpha;
 "paper" is eq. 26 as printed, x2 - alpha, which trains it the other way."""
 
-HYPER_Q, HYPER_R, HYPER_ETA, HYPER_GAIN, HYPER_RATE, HYPER_LIMIT, HYPER_OUT, HYPER_AHEAD = range(8)
-HYPER_LAST, HYPER_SAT = 8, 9          # state: last error, output saturation last tick (-1, 0, 1)
+HYPER_Q, HYPER_R, HYPER_ETA, HYPER_GAIN, HYPER_RATE, HYPER_LIMIT, HYPER_OUT, HYPER_KAPPA = range(8)
+HYPER_LAST, HYPER_SAT = 8, 9          # state: last r of the rate term, output saturation last tick (-1, 0, 1)
 IN_SCALE, IN_OFFSET, IN_Z, IN_TANH = 0, 1, 2, 3
 NODE_S, NODE_K, NODE_Q, NODE_LEAK, NODE_BOUND = 0, 1, 2, 3, 4
 ALPHA_INPUTS, U_INPUTS = 2, 3
@@ -85,17 +88,19 @@ class Network:
                                             "high-order terms' weights may drift (the constant node's, q, "
                                             "carries the integral action); none: q for every node, as in "
                                             "the paper", ge=0)
-    error_rate: float = param(0.0, doc="tau: the EKF is trained on e(k) + tau (e(k) - e(k-1)) / T instead of "
-                                       "e(k) (a filtered error, which gives the loop its damping; "
-                                       "0 = the paper's e(k)); typically 0.01-0.2 s", unit="s", ge=0, le=1.0)
+    error_rate: float = param(0.0, doc="tau: the EKF is trained on e(k) + tau (r(k) - r(k-1)) / T instead of "
+                                       "e(k), r = e (alpha with e1_rate ahead: see feedforward) (a filtered "
+                                       "error, which gives the loop its damping; 0 = the paper's e(k)); "
+                                       "typically 0.01-0.2 s", unit="s", ge=0, le=1.0)
     feedforward: float | None = param(
         None, doc="alpha only, with e1_rate ahead: the fraction rho of the reference's velocity that the "
                   "rate term hands alpha, whatever its position gain g tau / T: the rate term differences "
                   "r = e1 + kappa (x1d(k+2) - x1d(k)), kappa = rho / (2 g tau); none: kappa = 1, "
                   "r = x1d(k+2) - x1(k) and rho = 2 g tau", ge=0)
     error_limit: float | None = param(
-        None, doc="clip the training error (and what its rate term differences) to +-limit (alpha: rad, "
-                  "u: rad/s), bounding the updates after a set-point step; none: unclipped, as in the paper",
+        None, doc="clip the training error e to +-limit (alpha: rad, u: rad/s), bounding the updates after a "
+                  "set-point step; alpha's look-ahead step is not clipped (it carries the reference "
+                  "velocity); none: unclipped, as in the paper",
         unit="error unit", gt=0)
     output_limit: float | None = param(
         None, doc="clip the output to +-limit (u: the joint's torque limit, Nm; alpha: a speed, rad/s) and "
@@ -122,13 +127,14 @@ class Params:
                                         "(false: outputs use w(k), as eq. 14 reads most literally)")
     seed: int = param(0, doc="seed of the random initial weights", ge=0)
     warm_start: str = param("terms", choices=("terms", "all"),
-                            doc="what --load-weights restores: 'terms' the learned terms' weights and "
-                                "covariances, the constant nodes (the integrators, which hold the last "
-                                "run's state of motion) starting afresh; 'all' every weight as saved")
+                            doc="what a warm start (--load-weights) keeps: 'terms' the learned terms' "
+                                "weights and covariances, the constant nodes (the integrators, which hold "
+                                "the last run's state of motion) starting afresh; 'all' every weight as saved")
     e1_rate: str = param("now", choices=("now", "ahead"),
                          doc="what alpha's error_rate term differences: 'now' e1 = x1d(k) - x1(k) itself, "
-                             "'ahead' the look-ahead error x1d(k+2) - x1(k) (the signal alpha is built on, "
-                             "eq. 25), whose sum carries the reference's velocity")
+                             "'ahead' e1 plus kappa times the reference's look-ahead step x1d(k+2) - x1d(k) "
+                             "(with kappa 1, the look-ahead error x1d(k+2) - x1(k) alpha is built on, eq. 25), "
+                             "whose sum carries the reference's velocity")
 
 
 @njit(cache=True)
@@ -141,7 +147,8 @@ def _train(w, P, S, e, step, hyper, N, blocked):
     carries the reference velocity), otherwise 0; ``hyper[HYPER_LAST]`` holds
     r(k-1) and is updated here.
     No update if ``blocked`` (-1, 0, 1) has the filtered error's sign: the
-    output is saturated that way (anti-windup).  The leak acts either way.
+    output is saturated that way (anti-windup).  The terms' leak acts either
+    way; after an update their weights are projected into +-bound.
     """
     leak = N[NODE_LEAK]
     for l in range(w.shape[0]):
@@ -190,19 +197,20 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
 
     Per network: w, P are updated in place (eq. 14, 16); X (4, p) holds the
     input scales and offsets and scratch for z and tanh; Y the
-    hyperparameters and the last error (updated); N (5, L) per node: rows
-    S and K are scratch, on return H = S(z) and the Kalman gain, row Q is
-    Q's diagonal, row LEAK the fraction of the weight lost per tick, row BOUND the bound on |w|.  With ``train_first`` the
-    tick's errors train the weights before they are used, so alpha and u
-    already respond to e1(k), e2(k); otherwise the outputs use w(k) and the
-    update makes w(k+1) for the next tick.
+    hyperparameters and the last r (updated); N (5, L) per node: rows S
+    and K are scratch, on return H = S(z) and the Kalman gain; row Q is Q's
+    diagonal, row LEAK the share of the weight lost per tick, row BOUND the
+    bound on |w|.  With ``train_first`` the tick's errors train the weights
+    before they are used, so alpha and u already respond to e1(k), e2(k);
+    otherwise the outputs use w(k) and the update makes w(k+1) for the next
+    tick.
     """
     S1, S2 = N1[NODE_S], N2[NODE_S]
     X1[IN_Z, 0] = x1
     X1[IN_Z, 1] = x1d_ahead
     _features(X1, E1, S1)                                # eq. 25
     e1 = x1d - x1                                        # eq. 26
-    step1 = Y1[HYPER_AHEAD] * (x1d_ahead - x1d) if rate_ahead else 0.0   # the look-ahead in e1's rate term
+    step1 = Y1[HYPER_KAPPA] * (x1d_ahead - x1d) if rate_ahead else 0.0   # look-ahead in e1's rate term
     # anti-windup: u saturated last tick (or alpha itself) blocks alpha outwards
     block1 = Y2[HYPER_SAT] if Y2[HYPER_SAT] != 0.0 else _saturation(honn_output(w1, S1), Y1[HYPER_OUT])
     if train_first:
@@ -232,7 +240,7 @@ def dnbs_step(q, dq, ref, tau, e2_sign, train_first, rate_ahead,
     Network banks are padded to the largest term set: joint i's network 1
     is W1[i, :L1[i]], P1[i, :L1[i], :L1[i]], E1[i, :L1[i]], X1[i] (inputs:
     scale, offset, z, tanh), Y1[i] (hyperparameters [Q, R, eta, error gain,
-    error rate / T, error limit, output limit, look-ahead step's kappa], the last error and the
+    error rate / T, error limit, output limit, look-ahead step's kappa], the last r and the
     output's saturation), N1[i, :, :L1[i]] (S, K, Q's diagonal, leak and bound per node);
     the same for network 2.
     """
@@ -382,6 +390,13 @@ class DNBS(Controller):
         for key, joint in zip(keys, params.joints):
             if joint.u.feedforward is not None:
                 raise ConfigError(f"{key}.u.feedforward: only alpha is built on the look-ahead; remove it")
+            if joint.alpha.feedforward is not None and params.e1_rate != "ahead":
+                raise ConfigError(f"{key}.alpha.feedforward: needs e1_rate: ahead (with 'now' the rate "
+                                  f"term has no look-ahead step to weight)")
+            for net, name in ((joint.alpha, "alpha"), (joint.u, "u")):
+                if net.leak_terms * period >= 1.0:
+                    raise ConfigError(f"{key}.{name}.leak_terms: {net.leak_terms} 1/s takes more than the "
+                                      f"whole weight every {period * 1e3:g} ms tick; keep it below {1 / period:g}")
         self.alpha = _Bank([j.alpha for j in params.joints], ALPHA_INPUTS, [k + ".alpha" for k in keys], period)
         self.u = _Bank([j.u for j in params.joints], U_INPUTS, [k + ".u" for k in keys], period)
         self._e2_sign = E2_SIGNS[params.e2_sign]
@@ -413,13 +428,12 @@ class DNBS(Controller):
                 n = bank.L[i]
                 out[f"joint{i}.w{tag}"] = bank.W[i, :n].copy()
                 out[f"joint{i}.P{tag}"] = bank.P[i, :n, :n].copy()
-                out[f"joint{i}.m{tag}"] = bank.hyper[i, HYPER_LAST:].copy()   # last error, saturation
+                out[f"joint{i}.m{tag}"] = bank.hyper[i, HYPER_LAST:].copy()   # last r, saturation
         return out
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore w1, P1, w2, P2 of every joint (and m1, m2, each network's last
-        error and saturation, zero if absent); ConfigError on a missing key or wrong shape.
-        With ``warm_start: terms`` the constant nodes then restart (see the parameter)."""
+        r and saturation, zero if absent); ConfigError on a missing key or wrong shape."""
         state = {f"joint{i}.m{tag}": np.zeros(2) for i in range(self.n_joints) for tag in "12"} | dict(state)
         for key, current in self.state_dict().items():
             if key not in state:
@@ -433,6 +447,9 @@ class DNBS(Controller):
                 bank.W[i, :n] = state[f"joint{i}.w{tag}"]
                 bank.P[i, :n, :n] = state[f"joint{i}.P{tag}"]
                 bank.hyper[i, HYPER_LAST:] = state[f"joint{i}.m{tag}"]
+
+    def start_warm(self) -> None:
+        """With ``warm_start: terms``, restart the constant nodes of the restored memory."""
         if self.params.warm_start == "terms":
             self.alpha.restart_integrators()
             self.u.restart_integrators()
