@@ -51,6 +51,7 @@ class Net:
     leak_ticks: float = 0.0           # sigma T: the share of a term's weight lost per tick
     bound_terms: float = np.inf       # |w| of a term kept within this
     kappa: float = 1.0                # alpha: the look-ahead step's weight in r
+    hold_band: float = -1.0           # alpha: no training at a standstill with |e1| <= this
     output_limit: float = np.inf
     saturated: float = 0.0            # -1, 0, 1: the output's side at its limit last tick (network 2)
 
@@ -68,16 +69,19 @@ class Net:
         """True for every node but the constant one."""
         return np.asarray(self.exponents).sum(axis=1) != 0
 
-    def train(self, z, e, step=0.0, blocked=0.0):
-        """The terms leak; then an EKF step on the filtered error g (e(k) + (tau / T)(r(k) - r(k-1))),
-        e clipped to +-error_limit and r = e + step; none if the filtered error has the sign of
-        ``blocked``; then the terms' weights are kept within +-bound_terms."""
-        self.w = np.where(self.terms(), self.w * (1.0 - self.leak_ticks), self.w)
+    def train(self, z, e, step=0.0, blocked=0.0, hold=False):
+        """An EKF step on the filtered error g (e(k) + (tau / T)(r(k) - r(k-1))), e clipped to
+        +-error_limit and r = e + step, after the terms' leak; with ``hold`` only r(k-1) is
+        kept; no step if the filtered error has the sign of ``blocked``; then the terms'
+        weights are kept within +-bound_terms."""
         e = np.clip(e, -self.error_limit, self.error_limit)
         r = e + step
         H = honn_regressor(z, self.scale, self.exponents, self.offset)   # H = dS^T w / dw = S
         filtered = e + self.error_rate_ticks * (r - self.last_error)
         self.last_error = r
+        if hold:
+            return
+        self.w = np.where(self.terms(), self.w * (1.0 - self.leak_ticks), self.w)
         if blocked * filtered > 0:
             return
         q = np.where(self.terms(), self.q if self.q_terms is None else self.q_terms, self.q)   # Q's diagonal
@@ -94,20 +98,21 @@ def joint_step(net1: Net, net2: Net, x1, x2, x1d, x1d_ahead, e2_sign=1.0, train_
     z1 = np.array([x1, x1d_ahead])             # eq. 25
     e1 = x1d - x1                              # eq. 26
     step1 = net1.kappa * (x1d_ahead - x1d) if rate_ahead else 0.0
+    hold = x1d_ahead == x1d and abs(e1) <= net1.hold_band   # standstill: hold, do not hunt
     # anti-windup: u at its limit last tick (else alpha at its own) stops alpha's training outwards
     block1 = net2.saturated if net2.saturated != 0 else net1.side(net1.raw_output(z1))
     if train_first:
-        net1.train(z1, e1, step1, block1)
+        net1.train(z1, e1, step1, block1, hold)
     alpha = net1.output(z1)                    # eq. 24
     z2 = np.array([x1, x2, alpha])             # eq. 25
     e2 = e2_sign * (alpha - x2)                # eq. 26
     block2 = net2.side(net2.raw_output(z2))
     if train_first:
-        net2.train(z2, e2, 0.0, block2)
+        net2.train(z2, e2, 0.0, block2, hold)
     u = net2.output(z2)                        # eq. 24
     if not train_first:
-        net1.train(z1, e1, step1, block1)
-        net2.train(z2, e2, 0.0, block2)
+        net1.train(z1, e1, step1, block1, hold)
+        net2.train(z2, e2, 0.0, block2, hold)
     net2.saturated = net2.side(u)
     return u
 
@@ -125,6 +130,7 @@ def nets_from_controller(c, i):
                        output_limit=np.inf if cfg.output_limit is None else cfg.output_limit, q_terms=cfg.q_terms,
                        leak_ticks=cfg.leak_terms * c.period,
                        bound_terms=np.inf if cfg.bound_terms is None else cfg.bound_terms,
+                       hold_band=-1.0 if cfg.hold_band is None else cfg.hold_band,
                        kappa=(1.0 if cfg.feedforward is None
                               else cfg.feedforward / (2 * cfg.error_gain * cfg.error_rate)),
                        saturated=float(bank.hyper[i, -1])))

@@ -33,7 +33,7 @@ def params(n=2, **kw):
     between them every option of a network is set somewhere."""
     feedforward = 0.7 if kw.get("e1_rate") == "ahead" else None
     joints = [JointNetworks(net(terms="degree2", scale=(0.7, 1.3), offset=(0.3, -0.2), error_rate=0.01,
-                                feedforward=feedforward, p0_terms=0.5, error_limit=0.4),
+                                feedforward=feedforward, p0_terms=0.5, error_limit=0.4, hold_band=0.06),
                             net(terms="degree2", scale=(1.0, 0.2, 0.4), error_gain=40.0, error_rate=0.05,
                                 error_limit=1.5, output_limit=2.0, q_terms=1e-3, p0_terms=1.0,
                                 leak_terms=2.0, bound_terms=0.3))]
@@ -57,10 +57,11 @@ def oracle_nets(c, i):
 
 
 def random_inputs(rng, n):
+    """Random measurements and references; one tick in four the reference stands still."""
     q, dq = rng.normal(0, 1, n), rng.normal(0, 2, n)
     ref = np.zeros((n, REF_WIDTH))
     ref[:, REF_Q] = q + rng.normal(0, 0.05, n)
-    ref[:, REF_AHEAD] = ref[:, REF_Q] + rng.normal(0, 0.01, n)
+    ref[:, REF_AHEAD] = ref[:, REF_Q] + (rng.normal(0, 0.01, n) if rng.uniform() < 0.75 else 0.0)
     return q, dq, ref
 
 
@@ -231,8 +232,9 @@ def test_e2_sign_conventions_train_network_2_in_opposite_directions():
     steps = {}
     for sign in ("consistent", "paper"):
         p = params(e2_sign=sign)
-        j0 = p.joints[0]   # without the leak and the bound, which act whatever the error's sign
-        p = replace(p, joints=(replace(j0, u=replace(j0.u, leak_terms=0.0, bound_terms=None)),) + p.joints[1:])
+        j0 = p.joints[0]   # without the leak and the bound, which act whatever the error's sign, and the hold
+        j0 = replace(j0, alpha=replace(j0.alpha, hold_band=None), u=replace(j0.u, leak_terms=0.0, bound_terms=None))
+        p = replace(p, joints=(j0,) + p.joints[1:])
         c = DNBS(arm(), p, T)
         w_before = c.state_dict()["joint0.w2"]
         q, dq, ref = np.zeros(2), np.full(2, -5.0), np.zeros((2, REF_WIDTH))
@@ -378,7 +380,14 @@ def test_the_error_limit_clips_e1_but_not_the_look_ahead_step():
     assert c.alpha.W[0, 0] == pytest.approx(0.2)
 
 
-@pytest.mark.parametrize("where, e1_rate, reason", [("u", "ahead", "only alpha"),
+def test_a_hold_band_on_u_is_refused():
+    p = params()
+    j = p.joints[1]
+    with pytest.raises(ConfigError, match=r"controller\.joints\[1\]\.u\.hold_band: an option of alpha"):
+        DNBS(arm(), replace(p, joints=(p.joints[0], replace(j, u=replace(j.u, hold_band=1e-5)))), T)
+
+
+@pytest.mark.parametrize("where, e1_rate, reason", [("u", "ahead", "alpha.s network only"),
                                                      ("alpha", "ahead", "needs an error_rate"),
                                                      ("alpha", "now", "needs e1_rate: ahead")])
 def test_a_feedforward_that_cannot_act_is_refused(where, e1_rate, reason):
@@ -394,6 +403,27 @@ def test_a_leak_of_the_whole_weight_per_tick_is_refused():
     j = p.joints[0]
     with pytest.raises(ConfigError, match=r"controller\.joints\[0\]\.u\.leak_terms: 500.0 1/s"):
         DNBS(arm(), replace(p, joints=(replace(j, u=replace(j.u, leak_terms=500.0)), p.joints[1])), T)
+
+
+def test_at_a_standstill_within_the_hold_band_neither_network_trains():
+    c = ahead_joint(hold_band=1e-5)
+    ref = np.zeros((1, REF_WIDTH))
+    ref[0, REF_Q] = ref[0, REF_AHEAD] = 0.3          # standing still at 0.3 rad
+    before = c.state_dict()
+    c.step(np.array([0.3 - 0.5e-5]), np.zeros(1), ref, np.zeros(1))   # within the band: hold
+    after = c.state_dict()
+    for key in ("joint0.w1", "joint0.P1", "joint0.w2", "joint0.P2"):
+        np.testing.assert_array_equal(after[key], before[key])
+    c.step(np.array([0.3 - 2e-5]), np.zeros(1), ref, np.zeros(1))     # outside it: trains
+    assert c.state_dict()["joint0.w1"][0] != before["joint0.w1"][0]
+
+
+def test_a_moving_reference_trains_even_within_the_hold_band():
+    c = ahead_joint(hold_band=1e-5, error_rate=T)
+    ref = np.zeros((1, REF_WIDTH))
+    ref[0, REF_Q], ref[0, REF_AHEAD] = 0.3, 0.3001
+    c.step(np.array([0.3]), np.zeros(1), ref, np.zeros(1))
+    assert c.state_dict()["joint0.w1"][0] != 0.0
 
 
 def test_the_leak_shrinks_the_terms_weights_but_not_the_constant_nodes():

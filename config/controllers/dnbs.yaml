@@ -20,6 +20,10 @@
 #   proportional gain on the position error, in a direction no data hold back, until
 #   the loop goes unstable after some minutes (docs/tracking.md);
 # - error and output limits (anti-windup) for set-point steps and saturation.
+# - hold_band: while the reference stands still and the measured error is zero, the
+#   networks do not train and the joint holds its torque; without it the cascade
+#   hunts a count either side against stiction (alpha's integral is a velocity command
+#   that u integrates), with +-8.5 Nm torque swings at about 5 Hz on joint 1;
 # Joint 2's loop gains are those rtctl tune found for it (dnbs_tuned.yaml's history).
 # Arm A, paper trajectories, 20 s, cold start: see docs/tracking.md. Tuned for arm A
 # (Pelican: dnbs_pelican.yaml; a one-tick delay: dnbs_bus.yaml).
@@ -42,6 +46,7 @@ joints:
       error_rate: 0.0237    # s; 2 * 20.8 * 0.0237 = 0.99 of the reference velocity
       error_limit: 0.02     # rad
       output_limit: 3.0     # rad/s
+      hold_band: 3.0e-6     # rad, half an encoder count: standing still on the reference, hold
       init_scale: 0.02
     u:                      # joint 1, torque; inputs [x1, x2, alpha]
       exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [0, 0, 3]]
@@ -72,6 +77,7 @@ joints:
       error_rate: 0.0422902 # 2 * 11.6 * 0.0423 = 0.98 of the reference velocity
       error_limit: 0.05
       output_limit: 5.0
+      hold_band: 4.8e-6     # half a count of the elbow's encoder
       init_scale: 0.02
     u:                      # joint 2, torque
       exponents: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [0, 0, 3]]

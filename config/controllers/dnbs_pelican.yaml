@@ -4,6 +4,8 @@
 # keep their poles, and without the friction node: arm B's model has no friction,
 # and the node's estimate, biased upwards by alpha's lead at the reversals, would
 # settle at its bound (a 1.5 Nm relay on an elbow that needs 0.6 Nm: 1.3e-2 rad).
+# No hold band either: with no stiction to absorb the mismatch, a held torque lets
+# the arm drift to the band's edge (the table case: 1.2e-5 / 3.9e-5 against 4.4e-6 / 1.9e-5).
 # Nothing else was tuned for arm B; docs/tracking.md has its figures.
 type: dnbs
 e2_sign: consistent

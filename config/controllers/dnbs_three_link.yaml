@@ -29,6 +29,7 @@ joints:
     error_rate: 0.2544
     error_limit: 0.02
     output_limit: 3.0
+    hold_band: 3.0e-06
     init_scale: 0.02
     feedforward: 1.0
   u:
@@ -68,6 +69,7 @@ joints:
     error_rate: 0.2681
     error_limit: 0.05
     output_limit: 5.0
+    hold_band: 4.8e-06
     init_scale: 0.02
     feedforward: 1.0
   u:
@@ -107,6 +109,7 @@ joints:
     error_rate: 0.3212
     error_limit: 0.05
     output_limit: 5.0
+    hold_band: 4.8e-06
     init_scale: 0.02
     feedforward: 1.0
   u:

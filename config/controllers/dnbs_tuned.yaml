@@ -23,6 +23,7 @@ joints:
     error_rate: 0.0241733
     error_limit: 0.02
     output_limit: 3.0
+    hold_band: 3.0e-06
     init_scale: 0.02
   u:
     exponents:
@@ -61,6 +62,7 @@ joints:
     error_rate: 0.0369389
     error_limit: 0.05
     output_limit: 5.0
+    hold_band: 4.8e-06
     init_scale: 0.02
   u:
     exponents:

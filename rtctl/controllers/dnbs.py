@@ -41,8 +41,8 @@ E2_SIGNS = {"consistent": 1.0, "paper": -1.0}
 """e2 = sign * (alpha - x2): "consistent" trains u to raise x2 towards alpha;
 "paper" is eq. 26 as printed, x2 - alpha, which trains it the other way."""
 
-HYPER_Q, HYPER_R, HYPER_ETA, HYPER_GAIN, HYPER_RATE, HYPER_LIMIT, HYPER_OUT, HYPER_KAPPA = range(8)
-HYPER_LAST, HYPER_SAT = 8, 9          # state: last r of the rate term, output saturation last tick (-1, 0, 1)
+HYPER_Q, HYPER_R, HYPER_ETA, HYPER_GAIN, HYPER_RATE, HYPER_LIMIT, HYPER_OUT, HYPER_KAPPA, HYPER_HOLD = range(9)
+HYPER_LAST, HYPER_SAT = 9, 10         # state: last r of the rate term, output saturation last tick (-1, 0, 1)
 IN_SCALE, IN_OFFSET, IN_Z, IN_TANH = 0, 1, 2, 3
 NODE_S, NODE_K, NODE_Q, NODE_LEAK, NODE_BOUND = 0, 1, 2, 3, 4
 ALPHA_INPUTS, U_INPUTS = 2, 3
@@ -97,6 +97,11 @@ class Network:
                   "rate term hands alpha, whatever its position gain g tau / T: the rate term differences "
                   "r = e1 + kappa (x1d(k+2) - x1d(k)), kappa = rho / (2 g tau); none: kappa = 1, "
                   "r = x1d(k+2) - x1(k) and rho = 2 g tau", ge=0)
+    hold_band: float | None = param(
+        None, doc="alpha only: while the reference stands still (x1d(k+2) = x1d(k)) and |e1| <= hold_band, "
+                  "neither of the joint's networks trains, so the joint holds its torque instead of hunting "
+                  "against stiction (a dead zone; about an encoder count); none: always trains, as in the "
+                  "paper", unit="rad", gt=0)
     error_limit: float | None = param(
         None, doc="clip the training error e to +-limit (alpha: rad, u: rad/s), bounding the updates after a "
                   "set-point step; alpha's look-ahead step is not clipped (it carries the reference "
@@ -138,7 +143,7 @@ class Params:
 
 
 @njit(cache=True)
-def _train(w, P, S, e, step, hyper, N, blocked):
+def _train(w, P, S, e, step, hyper, N, blocked, hold):
     """Eqs. 14-16 with H = S on the filtered error e + (tau / T) (r(k) - r(k-1)),
     in the network's output units, e first clipped to +-error_limit.
 
@@ -146,18 +151,21 @@ def _train(w, P, S, e, step, hyper, N, blocked):
     times the reference's look-ahead step x1d(k+2) - x1d(k) (not clipped: it
     carries the reference velocity), otherwise 0; ``hyper[HYPER_LAST]`` holds
     r(k-1) and is updated here.
-    No update if ``blocked`` (-1, 0, 1) has the filtered error's sign: the
-    output is saturated that way (anti-windup).  The terms' leak acts either
-    way; after an update their weights are projected into +-bound.
+    With ``hold`` nothing changes but r(k-1).  No update if ``blocked`` (-1, 0,
+    1) has the filtered error's sign: the output is saturated that way
+    (anti-windup); the terms' leak acts either way.  After an update the terms'
+    weights are projected into +-bound.
     """
-    leak = N[NODE_LEAK]
-    for l in range(w.shape[0]):
-        w[l] -= leak[l] * w[l]
     limit = hyper[HYPER_LIMIT]
     e = min(max(e, -limit), limit)
     r = e + step
     filtered = e + hyper[HYPER_RATE] * (r - hyper[HYPER_LAST])
     hyper[HYPER_LAST] = r
+    if hold:
+        return
+    leak = N[NODE_LEAK]
+    for l in range(w.shape[0]):
+        w[l] -= leak[l] * w[l]
     if blocked * filtered > 0.0:
         return
     ekf_update(w, P, S, hyper[HYPER_GAIN] * filtered, N[NODE_Q], hyper[HYPER_R], hyper[HYPER_ETA], N[NODE_K])
@@ -211,10 +219,12 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
     _features(X1, E1, S1)                                # eq. 25
     e1 = x1d - x1                                        # eq. 26
     step1 = Y1[HYPER_KAPPA] * (x1d_ahead - x1d) if rate_ahead else 0.0   # look-ahead in e1's rate term
+    # a standstill within the hold band: hold the torque (no training) instead of hunting
+    hold = x1d_ahead == x1d and abs(e1) <= Y1[HYPER_HOLD]
     # anti-windup: u saturated last tick (or alpha itself) blocks alpha outwards
     block1 = Y2[HYPER_SAT] if Y2[HYPER_SAT] != 0.0 else _saturation(honn_output(w1, S1), Y1[HYPER_OUT])
     if train_first:
-        _train(w1, P1, S1, e1, step1, Y1, N1, block1)
+        _train(w1, P1, S1, e1, step1, Y1, N1, block1, hold)
     alpha = _clip(honn_output(w1, S1), Y1[HYPER_OUT])    # eq. 24
     X2[IN_Z, 0] = x1
     X2[IN_Z, 1] = x2
@@ -223,11 +233,11 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
     e2 = e2_sign * (alpha - x2)                          # eq. 26, sign per E2_SIGNS
     block2 = _saturation(honn_output(w2, S2), Y2[HYPER_OUT])
     if train_first:
-        _train(w2, P2, S2, e2, 0.0, Y2, N2, block2)
+        _train(w2, P2, S2, e2, 0.0, Y2, N2, block2, hold)
     u = _clip(honn_output(w2, S2), Y2[HYPER_OUT])        # eq. 24
     if not train_first:
-        _train(w1, P1, S1, e1, step1, Y1, N1, block1)
-        _train(w2, P2, S2, e2, 0.0, Y2, N2, block2)
+        _train(w1, P1, S1, e1, step1, Y1, N1, block1, hold)
+        _train(w2, P2, S2, e2, 0.0, Y2, N2, block2, hold)
     Y2[HYPER_SAT] = _saturation(u, Y2[HYPER_OUT])
     return u
 
@@ -240,7 +250,7 @@ def dnbs_step(q, dq, ref, tau, e2_sign, train_first, rate_ahead,
     Network banks are padded to the largest term set: joint i's network 1
     is W1[i, :L1[i]], P1[i, :L1[i], :L1[i]], E1[i, :L1[i]], X1[i] (inputs:
     scale, offset, z, tanh), Y1[i] (hyperparameters [Q, R, eta, error gain,
-    error rate / T, error limit, output limit, look-ahead step's kappa], the last r and the
+    error rate / T, error limit, output limit, look-ahead step's kappa, hold band], the last r and the
     output's saturation), N1[i, :, :L1[i]] (S, K, Q's diagonal, leak and bound per node);
     the same for network 2.
     """
@@ -324,7 +334,8 @@ class _Bank:
         self.hyper = np.array([[net.q, net.r, net.eta, net.error_gain, net.error_rate / period,
                                 np.inf if net.error_limit is None else net.error_limit,
                                 np.inf if net.output_limit is None else net.output_limit,
-                                _kappa(net, key), 0.0, 0.0] for net, key in zip(nets, keys)])
+                                _kappa(net, key), -1.0 if net.hold_band is None else net.hold_band,
+                                0.0, 0.0] for net, key in zip(nets, keys)])
         self.last = self.hyper[:, HYPER_LAST:HYPER_LAST + 1]
         self.W = np.zeros((n, lmax))
         self.P = np.zeros((n, lmax, lmax))
@@ -388,8 +399,9 @@ class DNBS(Controller):
                               f"the robot has {self.n_joints} joints")
         keys = [f"controller.joints[{i}]" for i in range(self.n_joints)]
         for key, joint in zip(keys, params.joints):
-            if joint.u.feedforward is not None:
-                raise ConfigError(f"{key}.u.feedforward: only alpha is built on the look-ahead; remove it")
+            for option in ("feedforward", "hold_band"):
+                if getattr(joint.u, option) is not None:
+                    raise ConfigError(f"{key}.u.{option}: an option of alpha's network only; remove it")
             if joint.alpha.feedforward is not None and params.e1_rate != "ahead":
                 raise ConfigError(f"{key}.alpha.feedforward: needs e1_rate: ahead (with 'now' the rate "
                                   f"term has no look-ahead step to weight)")
