@@ -212,6 +212,24 @@ def test_warm_start_all_keeps_every_weight():
         np.testing.assert_array_equal(b.state_dict()[key], value)
 
 
+def test_load_state_rejects_weights_of_another_term_order():
+    p = params()
+    j = p.joints[1]
+    reordered = replace(j, u=replace(j.u, exponents=tuple(reversed(j.u.exponents))))
+    saved = DNBS(arm(), p, T).state_dict()
+    c = DNBS(arm(), replace(p, joints=(p.joints[0], reordered)), T)
+    with pytest.raises(ConfigError, match=r"joint1\.E2: saved for the terms \[\[1, 0, 0\]"):
+        c.load_state(saved)
+
+
+def test_load_state_accepts_a_state_saved_without_term_sets():
+    a = DNBS(arm(), params(), T)
+    state = {k: v for k, v in a.state_dict().items() if ".E" not in k}
+    b = DNBS(arm(), params(seed=5), T)
+    b.load_state(state)
+    np.testing.assert_array_equal(b.state_dict()["joint0.w1"], state["joint0.w1"])
+
+
 def test_load_state_rejects_a_wrong_shape():
     c = DNBS(arm(), params(), T)
     state = c.state_dict()

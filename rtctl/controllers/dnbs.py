@@ -441,18 +441,26 @@ class DNBS(Controller):
                 out[f"joint{i}.w{tag}"] = bank.W[i, :n].copy()
                 out[f"joint{i}.P{tag}"] = bank.P[i, :n, :n].copy()
                 out[f"joint{i}.m{tag}"] = bank.hyper[i, HYPER_LAST:].copy()   # last r, saturation
+                out[f"joint{i}.E{tag}"] = bank.E[i, :n].copy()   # the term set the weights belong to
         return out
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore w1, P1, w2, P2 of every joint (and m1, m2, each network's last
-        r and saturation, zero if absent); ConfigError on a missing key or wrong shape."""
-        state = {f"joint{i}.m{tag}": np.zeros(2) for i in range(self.n_joints) for tag in "12"} | dict(state)
-        for key, current in self.state_dict().items():
+        r and saturation, zero if absent); ConfigError on a missing key, a wrong
+        shape, or weights of another term set (E1, E2, if saved)."""
+        current = self.state_dict()
+        defaults = {key: np.zeros(2) if ".m" in key else value for key, value in current.items()
+                    if ".m" in key or ".E" in key}
+        state = defaults | dict(state)
+        for key, here in current.items():
             if key not in state:
                 raise ConfigError(f"dnbs state: {key} missing")
             value = np.asarray(state[key], dtype=float)
-            if value.shape != current.shape:
-                raise ConfigError(f"dnbs state: {key} has shape {value.shape}, expected {current.shape}")
+            if value.shape != here.shape:
+                raise ConfigError(f"dnbs state: {key} has shape {value.shape}, expected {here.shape}")
+            if ".E" in key and not np.array_equal(value, here):
+                raise ConfigError(f"dnbs state: {key}: saved for the terms {value.astype(int).tolist()}, "
+                                  f"this profile has {here.tolist()}")
         for i in range(self.n_joints):
             for tag, bank in (("1", self.alpha), ("2", self.u)):
                 n = bank.L[i]
