@@ -376,7 +376,8 @@ def test_e1_rate_ahead_differences_e1_plus_the_look_ahead_step():
 
 def ahead_joint(**alpha_kw):
     """One joint, constant-node networks, e1_rate ahead; alpha's network configured by alpha_kw."""
-    alpha = Network(**dict(dict(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0),)), **alpha_kw))
+    alpha = Network(**{"p0": 1.0, "q": 1.0, "r": 1e-12, "eta": 1.0, "init_scale": 0.0, "exponents": ((0, 0),),
+                       **alpha_kw})
     u_net = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0, 0),))
     return DNBS(arm(1), Params(joints=(JointNetworks(alpha, u_net),), e1_rate="ahead"), T)
 

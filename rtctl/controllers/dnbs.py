@@ -250,9 +250,9 @@ def dnbs_step(q, dq, ref, tau, e2_sign, train_first, rate_ahead,
     Network banks are padded to the largest term set: joint i's network 1
     is W1[i, :L1[i]], P1[i, :L1[i], :L1[i]], E1[i, :L1[i]], X1[i] (inputs:
     scale, offset, z, tanh), Y1[i] (hyperparameters [Q, R, eta, error gain,
-    error rate / T, error limit, output limit, look-ahead step's kappa, hold band], the last r and the
-    output's saturation), N1[i, :, :L1[i]] (S, K, Q's diagonal, leak and bound per node);
-    the same for network 2.
+    error rate / T, error limit, output limit, look-ahead step's kappa, hold
+    band], the last r and the output's saturation), N1[i, :, :L1[i]] (S, K,
+    Q's diagonal, leak and bound per node); the same for network 2.
     """
     for i in range(q.shape[0]):
         a = L1[i]
@@ -312,6 +312,20 @@ def _kappa(net: Network, key: str) -> float:
     if net.error_rate == 0.0:
         raise ConfigError(f"{key}.feedforward: needs an error_rate > 0 (the rate term carries it)")
     return net.feedforward / (2.0 * net.error_gain * net.error_rate)
+
+
+def _check_joint(key: str, joint: JointNetworks, e1_rate: str, period: float) -> None:
+    """ConfigError, naming the key, for options that cannot act where they are set."""
+    for option in ("feedforward", "hold_band"):
+        if getattr(joint.u, option) is not None:
+            raise ConfigError(f"{key}.u.{option}: an option of alpha's network only; remove it")
+    if joint.alpha.feedforward is not None and e1_rate != "ahead":
+        raise ConfigError(f"{key}.alpha.feedforward: needs e1_rate: ahead (with 'now' the rate "
+                          f"term has no look-ahead step to weight)")
+    for net, name in ((joint.alpha, "alpha"), (joint.u, "u")):
+        if net.leak_terms * period >= 1.0:
+            raise ConfigError(f"{key}.{name}.leak_terms: {net.leak_terms} 1/s takes more than the "
+                              f"whole weight every {period * 1e3:g} ms tick; keep it below {1 / period:g}")
 
 
 class _Bank:
@@ -399,16 +413,7 @@ class DNBS(Controller):
                               f"the robot has {self.n_joints} joints")
         keys = [f"controller.joints[{i}]" for i in range(self.n_joints)]
         for key, joint in zip(keys, params.joints):
-            for option in ("feedforward", "hold_band"):
-                if getattr(joint.u, option) is not None:
-                    raise ConfigError(f"{key}.u.{option}: an option of alpha's network only; remove it")
-            if joint.alpha.feedforward is not None and params.e1_rate != "ahead":
-                raise ConfigError(f"{key}.alpha.feedforward: needs e1_rate: ahead (with 'now' the rate "
-                                  f"term has no look-ahead step to weight)")
-            for net, name in ((joint.alpha, "alpha"), (joint.u, "u")):
-                if net.leak_terms * period >= 1.0:
-                    raise ConfigError(f"{key}.{name}.leak_terms: {net.leak_terms} 1/s takes more than the "
-                                      f"whole weight every {period * 1e3:g} ms tick; keep it below {1 / period:g}")
+            _check_joint(key, joint, params.e1_rate, period)
         self.alpha = _Bank([j.alpha for j in params.joints], ALPHA_INPUTS, [k + ".alpha" for k in keys], period)
         self.u = _Bank([j.u for j in params.joints], U_INPUTS, [k + ".u" for k in keys], period)
         self._e2_sign = E2_SIGNS[params.e2_sign]
