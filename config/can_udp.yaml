@@ -1,6 +1,9 @@
 # The paper's experiment (config/default.yaml) through CAN: DNBS on arm A at T = 2.5 ms for
 # 20 s, the arm being CiA 402 drives emulated on the pymunk plant in another process, the
-# CAN bus being python-can's udp_multicast on this machine (an IPv4 group, a port of its own).
+# CAN bus being python-can's udp_multicast on this machine: an interface-local IPv6 group
+# (ff01::/16, scope 1: the kernel loops it back and never puts it on a network link) and a
+# port of its own.  A LAN group (an IPv4 group, or ff02::/ff05:: and wider) would send every
+# frame to every host on the segment: never use one for tests or demos.
 #
 #   rtctl emulate config/can_udp.yaml &      # the drives; stop with SIGTERM or SIGINT
 #   rtctl run config/can_udp.yaml            # the daemon
@@ -11,7 +14,7 @@ name: paper_experiment_can_udp
 robot: robots/arm_a.yaml
 driver:
   backend: can_servo
-  bus: {interface: udp_multicast, channel: 239.74.163.2, port: 43115}
+  bus: {interface: udp_multicast, channel: "ff01::7279:6374:6c", port: 43115}
   nodes: [1, 2]                 # shoulder, elbow
   # The drives act on a command when it arrives (RPDO transmission type 255): DNBS at
   # these gains does not stand the one-tick delay of next_sync (docs/can.md, figures).
@@ -22,9 +25,10 @@ driver:
   heartbeat_timeout: 1.0        # s
   master_heartbeat_ms: 20
   drive_heartbeat_timeout_ms: 1000
-  emulator:
-    command_latency: 0.0        # s of plant time from SYNC to a command acting
-    command_timeout: 0.05       # s: a drive zeroes its torque without commands
+# The emulated drives' side: read by `rtctl emulate` (rtctl keys emulator), not by the daemon.
+emulator:
+  command_latency: 0.0        # s of plant time from SYNC to a command acting
+  command_timeout: 0.05       # s: a drive zeroes its torque without commands
 controller: controllers/dnbs_tuned.yaml
 trajectory: trajectories/paper.yaml
 loop:

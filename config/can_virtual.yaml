@@ -1,6 +1,6 @@
 # The paper's experiment through CAN on python-can's in-process `virtual` bus: for tests and
 # programs that run the emulator in a thread of the same process
-# (drivers.cia402_emulator.DriveEmulator(...).start()); with nobody else on a virtual bus,
+# (rtctl.emulators.cia402.DriveEmulator(...).start()); with nobody else on a virtual bus,
 # `rtctl run` alone cannot open the drives.  Two processes: config/can_udp.yaml.
 name: paper_experiment_can_virtual
 robot: robots/arm_a.yaml
@@ -17,9 +17,10 @@ driver:
   heartbeat_timeout: 1.0        # s
   master_heartbeat_ms: 20
   drive_heartbeat_timeout_ms: 1000
-  emulator:
-    command_latency: 0.0        # s of plant time from SYNC to a command acting
-    command_timeout: 0.05       # s: a drive zeroes its torque without commands
+# The emulated drives' side: read by `rtctl emulate` (rtctl keys emulator), not by the daemon.
+emulator:
+  command_latency: 0.0        # s of plant time from SYNC to a command acting
+  command_timeout: 0.05       # s: a drive zeroes its torque without commands
 controller: controllers/dnbs_tuned.yaml
 trajectory: trajectories/paper.yaml
 loop:

@@ -1,6 +1,6 @@
 # The paper's experiment through the MIT (mini-cheetah) protocol of CubeMars AK-series motors,
 # on python-can's in-process `virtual` bus: for tests and programs that run the emulator in a
-# thread of the same process (drivers.mit_emulator.MitEmulator(...).start()); with nobody else
+# thread of the same process (rtctl.emulators.mit.MitEmulator(...).start()); with nobody else
 # on a virtual bus, `rtctl run` alone cannot open the motors.
 #
 # Pure torque mode (kp = kd = 0).  The ranges are the emulated motor model's; arm A's motors
@@ -22,8 +22,9 @@ driver:
   reply_deadline: 0.25          # s: generous (other processes share 2 cores); the simulated clock
                                 # does not wait for real time, only for the bus
   miss_limit: 1
-  emulator:
-    command_timeout: 0.5        # s (wall clock): a motor zeroes its torque without commands
+# The emulated drives' side: read by `rtctl emulate` (rtctl keys emulator), not by the daemon.
+emulator:
+  command_timeout: 0.5        # s (wall clock): a motor zeroes its torque without commands
 controller: controllers/dnbs_tuned.yaml
 trajectory: trajectories/paper.yaml
 loop:

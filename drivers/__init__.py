@@ -1,6 +1,6 @@
 """Driver backends, chosen by name from the run config (``driver.backend``).
 
-Adding a backend is one module with a :class:`drivers.base.Driver` subclass
+Adding a backend is one module with a :class:`rtctl.drivers.base.Driver` subclass
 and one line here.  Backends are imported only when chosen, so a missing
 optional library breaks only the backend that needs it.
 """
@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import importlib
 
-from rtctl.errors import BackendUnavailable, ConfigError
+from rtctl.model.errors import BackendUnavailable, ConfigError
 
 BACKENDS = {
-    "pymunk": "drivers.pymunk_plant:PymunkPlant",
-    "analytic": "drivers.analytic_plant:AnalyticPlant",
-    "can_servo": "drivers.can_servo:CanServo",
-    "mit_servo": "drivers.mit_servo:MitServo",
+    "pymunk": "rtctl.drivers.sim.pymunk_arm:PymunkPlant",
+    "analytic": "rtctl.drivers.sim.analytic_arm:AnalyticPlant",
+    "can_servo": "rtctl.drivers.can.cia402.master:CanServo",
+    "mit_servo": "rtctl.drivers.can.mit.master:MitServo",
 }
 
 

@@ -16,8 +16,8 @@ from abc import ABC, abstractmethod
 import numpy as np
 from numba import njit
 
-from rtctl.errors import DriverError
-from rtctl.robot import Robot
+from rtctl.model.errors import DriverError
+from rtctl.model.robot import Robot
 
 
 @njit(cache=True)

@@ -11,7 +11,7 @@ import argparse
 import sys
 import time
 
-from rtctl.errors import RtctlError
+from rtctl.model.errors import RtctlError
 
 _STARTED = time.perf_counter()
 
@@ -80,14 +80,15 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _load(args):
-    from rtctl.config import default_config_path, load_run
+    from rtctl.runtime.config import default_config_path, load_run
     path = args.config or default_config_path()
     return path, load_run(path, args.overrides)
 
 
 def cmd_run(args) -> int:
-    from rtctl import runner
-    from rtctl.results import format_report, write_json
+    from rtctl.runtime import runner
+    from rtctl.runtime.jsonfile import write_json
+    from rtctl.tools.results import format_report
     path, cfg = _load(args)
     cfg = runner.with_overrides(cfg, args.duration, args.realtime, args.telemetry)
     print(f"rtctl run {path}", flush=True)
@@ -106,7 +107,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from rtctl import runner
+    from rtctl.runtime import runner
     path, cfg = _load(args)
     parts = runner.build(cfg)
     print(f"{path}: ok ({cfg.robot.name}, {parts.cfg.robot.n_joints} joints, {cfg.driver.name} backend, "
@@ -118,9 +119,9 @@ def cmd_check(args) -> int:
 def cmd_compare(args) -> int:
     from pathlib import Path
 
-    from rtctl.compare import compare, compare_cases, format_cases, format_comparison, load_cases
-    from rtctl.config import default_config_path
-    from rtctl.results import write_json
+    from rtctl.tools.compare import compare, compare_cases, format_cases, format_comparison, load_cases
+    from rtctl.runtime.config import default_config_path
+    from rtctl.runtime.jsonfile import write_json
     path = Path(args.config or default_config_path())
     profiles = [Path(p) for p in args.profiles] if args.profiles else None
     if args.cases:
@@ -139,9 +140,9 @@ def cmd_compare(args) -> int:
 def cmd_tune(args) -> int:
     from pathlib import Path
 
-    from rtctl.config import default_config_path
-    from rtctl.results import write_json
-    from rtctl.tune import search, write_profile
+    from rtctl.runtime.config import default_config_path
+    from rtctl.runtime.jsonfile import write_json
+    from rtctl.tools.tune import search, write_profile
     path = Path(args.config or default_config_path())
     if args.jobs < 1 or (args.budget is not None and args.budget < 1):
         raise RtctlError("--jobs and --budget must be at least 1")
@@ -158,26 +159,20 @@ def cmd_tune(args) -> int:
 def cmd_status(args) -> int:
     import json
 
-    from rtctl.status import format_status, query
+    from rtctl.runtime.status import format_status, query
     snapshot = query(args.socket)
     print(json.dumps(snapshot, indent=2) if args.json else format_status(snapshot))
     return 0
 
 
 def cmd_emulate(args) -> int:
-    from drivers.cia402_emulator import serve_until_signalled
-    path, cfg = _load(args)
-    if cfg.driver.name == "mit_servo":
-        from drivers.mit_emulator import serve_until_signalled
-    elif cfg.driver.name != "can_servo":
-        raise RtctlError(f"{path}: driver.backend is {cfg.driver.name!r}; rtctl emulate needs a can_servo or "
-                         "mit_servo run file")
-    return serve_until_signalled(cfg, lambda message: print(f"rtctl emulate: {message}", file=sys.stderr,
-                                                             flush=True))
+    from rtctl.tools.emulate import serve
+    return serve(args.config, args.overrides, lambda message: print(f"rtctl emulate: {message}", file=sys.stderr,
+                                                                    flush=True))
 
 
 def cmd_bench(args) -> int:
-    from rtctl import bench
+    from rtctl.tools import bench
     return bench.main(args)
 
 

@@ -1,6 +1,6 @@
 """The DNBS equations in plain numpy, written from the paper, not from the kernels.
 
-The test oracle for rtctl.honn, rtctl.ekf and rtctl.controllers.dnbs:
+The test oracle for rtctl.control.dnbs.honn, rtctl.control.dnbs.ekf and rtctl.control.dnbs:
 readable, allocating, slow.  Equation numbers are the paper's.  It takes the
 controller's P(0) and kappa = rho / (2 g tau) as given (nets_from_controller);
 tests of their own in test_dnbs.py check those two.
@@ -147,7 +147,7 @@ class ReferenceDNBS:
         self.rate_ahead = c.params.e1_rate == "ahead"
 
     def step(self, q, dq, ref):
-        """Torques (N,) for measurements q, dq and reference rows ref (columns of rtctl.trajectory)."""
+        """Torques (N,) for measurements q, dq and reference rows ref (columns of rtctl.model.trajectory)."""
         return np.array([joint_step(n1, n2, q[i], dq[i], ref[i, 0], ref[i, 3], self.e2_sign, self.train_first,
                                     self.rate_ahead)
                          for i, (n1, n2) in enumerate(self.nets)])

@@ -1,7 +1,7 @@
 """The exact two-link arm, as a yardstick for the simulated plants.
 
 Written out from the textbook formulas (reference.md, section 2) and
-independent of :mod:`rtctl.dynamics`:
+independent of :mod:`rtctl.model.dynamics`:
 
     M(q) ddq + C(q, dq) dq + g(q) + fv dq + fc sign(dq) = tau,
 
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from rtctl.robot import Robot
+from rtctl.model.robot import Robot
 
 STUCK = 0
 RTOL = ATOL = 1e-11

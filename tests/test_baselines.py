@@ -5,22 +5,22 @@ import numpy as np
 import pytest
 import yaml
 
-from rtctl.controllers import CONTROLLERS, controller_class
-from rtctl.controllers.computed_torque import ComputedTorque
-from rtctl.controllers.computed_torque import Params as CTParams
-from rtctl.controllers.pd_gravity import Params as PDGParams
-from rtctl.controllers.pd_gravity import PDGravity
-from rtctl.controllers.pid import PID
-from rtctl.controllers.pid import Params as PIDParams
-from rtctl.dynamics import gravity_torque, rigid_body_terms, work_array
-from rtctl.errors import ConfigError
-from tests.conftest import _arm_a
-from rtctl.schema import build
-from rtctl.trajectory import REF_DDQ, REF_DQ, REF_Q, REF_WIDTH
+from rtctl.control import CONTROLLERS, controller_class
+from rtctl.control.computed_torque import ComputedTorque
+from rtctl.control.computed_torque import Params as CTParams
+from rtctl.control.pd_gravity import Params as PDGParams
+from rtctl.control.pd_gravity import PDGravity
+from rtctl.control.pid import PID
+from rtctl.control.pid import Params as PIDParams
+from rtctl.model.dynamics import gravity_torque, rigid_body_terms, work_array
+from rtctl.model.errors import ConfigError
+from support import arm_a_robot
+from rtctl.model.schema import build
+from rtctl.model.trajectory import REF_DDQ, REF_DQ, REF_Q, REF_WIDTH
 
 PROFILES = Path(__file__).resolve().parent.parent / "config" / "controllers"
 T = 0.0025
-ARM_A = _arm_a()
+ARM_A = arm_a_robot()
 
 
 def reference(q=(0.0, 0.0), dq=(0.0, 0.0), ddq=(0.0, 0.0)):

@@ -21,13 +21,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers import cia402 as co
-from drivers.base import Measurement
-from drivers.can_servo import CanServo, bus_kwargs
-from drivers.cia402_emulator import DriveEmulator, inject_over_can
-from rtctl import runner
-from rtctl.config import load_run
-from rtctl.errors import ConfigError, DriverError
+from rtctl.drivers.can.cia402 import codec as co
+from rtctl.drivers.base import Measurement
+from rtctl.drivers.can.cia402.master import CanServo, bus_kwargs
+from rtctl.emulators.cia402 import DriveEmulator, inject_over_can
+from rtctl.tools.emulate import build_emulator
+from rtctl.runtime import runner
+from rtctl.runtime.config import load_run
+from rtctl.model.errors import ConfigError, DriverError
+from support import RTCTL
 
 REPO = Path(__file__).resolve().parents[1]
 CAN_VIRTUAL = REPO / "config" / "can_virtual.yaml"
@@ -63,9 +65,10 @@ QUANTIZATION_RTOL = 0.06
 def can_run(*overrides, duration: float = 1.0, before=None):
     """The paper's run through CAN on a virtual bus of its own; returns (summary, driver, emulator).
     ``before(emulator)`` may inject something before the master opens the drives."""
-    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel()}", f"loop.duration={duration}", *overrides])
+    sets = [f"driver.bus.channel={channel()}", f"loop.duration={duration}", *overrides]
+    cfg = load_run(CAN_VIRTUAL, sets)
     parts = runner.build(cfg)
-    emulator = DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params).start()
+    emulator = build_emulator(CAN_VIRTUAL, sets).start()
     try:
         if before:
             before(emulator)
@@ -107,7 +110,7 @@ def test_a_node_list_that_does_not_fit_the_robot_is_a_config_error():
 
 def test_the_bus_section_passes_its_keys_to_can_bus_unchanged():
     cfg = load_run(CAN_UDP, ["driver.bus.some_vendor_option=7"])
-    assert bus_kwargs(cfg.driver.params.bus) == {"interface": "udp_multicast", "channel": "239.74.163.2",
+    assert bus_kwargs(cfg.driver.params.bus) == {"interface": "udp_multicast", "channel": "ff01::7279:6374:6c",
                                                  "port": 43115, "some_vendor_option": 7}
 
 
@@ -161,9 +164,10 @@ def test_a_drive_in_fault_is_reset_when_asked():
 
 def test_consecutive_runs_against_one_emulator_start_alike():
     """... even after a set-up longer than the drives' heartbeat consumer time (their watch restarts)."""
-    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel()}", "loop.duration=0.3",
-                                 "driver.drive_heartbeat_timeout_ms=50"])
-    with DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params) as emulator:
+    sets = [f"driver.bus.channel={channel()}", "loop.duration=0.3",
+                                 "driver.drive_heartbeat_timeout_ms=50"]
+    cfg = load_run(CAN_VIRTUAL, sets)
+    with build_emulator(CAN_VIRTUAL, sets) as emulator:
         first = runner.execute(runner.build(cfg), log=lambda message: None)
         assert wait_for(lambda: emulator.runs == 1)
         time.sleep(0.1)
@@ -206,9 +210,8 @@ def test_commands_at_the_next_sync_track_as_the_direct_backend_one_tick_late():
 def _emulate(config: Path, port: int, *overrides: str) -> subprocess.Popen:
     """``rtctl emulate`` in a process of its own; returns once it says it is serving."""
     sets = [arg for o in overrides for arg in ("--set", o)]
-    proc = subprocess.Popen([sys.executable, "-m", "rtctl.cli", "emulate", str(config), "--set",
-                             f"driver.bus.port={port}", *sets], cwd=REPO, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    proc = subprocess.Popen([*RTCTL, "emulate", str(config), "--set", f"driver.bus.port={port}", *sets],
+                            cwd=REPO, stderr=subprocess.PIPE, text=True)
     line = proc.stderr.readline()
     assert "emulating 2 CiA 402 drives" in line, line + proc.stderr.read()
     return proc
@@ -241,9 +244,9 @@ def test_rtctl_run_against_rtctl_emulate_with_no_other_arguments(tmp_path):
     port = udp_port()
     proc = _emulate(CAN_UDP, port)
     try:
-        run = subprocess.run([sys.executable, "-m", "rtctl.cli", "run", str(CAN_UDP), "--duration", "0.5",
+        run = subprocess.run([*RTCTL, "run", str(CAN_UDP), "--duration", "0.5",
                               "--set", f"driver.bus.port={port}"], cwd=REPO, capture_output=True, text=True,
-                             timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
+                             timeout=120)
     finally:
         _stop(proc)
     assert run.returncode == 0, run.stderr
@@ -267,7 +270,7 @@ FAULTS = [
 def test_an_injected_fault_ends_in_the_safe_stop(fault, reason, within):
     duration = 20.0 if within is None else 1.0
     heartbeat = ["driver.heartbeat_timeout=0.2"] if within is None else []     # else the config's 1 s
-    summary, driver, emulator = can_run(f"driver.emulator.faults=[{fault}]", *heartbeat, duration=duration)
+    summary, driver, emulator = can_run(f"emulator.faults=[{fault}]", *heartbeat, duration=duration)
     assert len(summary["faults"]) == 1, summary
     f = summary["faults"][0]
     assert f["reason"] == "driver_fault" and reason in f["detail"], f["detail"]
@@ -304,8 +307,9 @@ def test_a_fault_commanded_to_the_emulate_process_ends_the_run_over_udp_multicas
 
 
 def test_a_drive_faults_on_its_own_when_the_master_falls_silent():
-    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel()}", "driver.drive_heartbeat_timeout_ms=50"])
-    emulator = DriveEmulator(cfg.robot, T, cfg.driver.params).start()
+    sets = [f"driver.bus.channel={channel()}", "driver.drive_heartbeat_timeout_ms=50"]
+    cfg = load_run(CAN_VIRTUAL, sets)
+    emulator = build_emulator(CAN_VIRTUAL, sets).start()
     driver = CanServo(cfg.robot, T, cfg.driver.params)
     try:
         driver.open()

@@ -10,9 +10,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers import cia402 as co
-from drivers.cia402_emulator import FAULT_KINDS, DriveEmulator, inject_over_can
-from rtctl.config import load_run
+from rtctl.drivers.can.cia402 import codec as co
+from rtctl.emulators.cia402 import FAULT_KINDS, inject_over_can
+from rtctl.tools.emulate import build_emulator
+from rtctl.runtime.config import load_run
 
 REPO = Path(__file__).resolve().parents[1]
 CAN_VIRTUAL = REPO / "config" / "can_virtual.yaml"
@@ -53,8 +54,9 @@ class Client:
 def rig():
     """An emulator of arm A's two drives (nodes 1, 2) on a virtual bus of its own, and a client."""
     channel = f"emu_test_{next(_channels)}_{time.monotonic_ns()}"
-    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel}"])
-    emulator = DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params).start()
+    sets = [f"driver.bus.channel={channel}"]
+    cfg = load_run(CAN_VIRTUAL, sets)
+    emulator = build_emulator(CAN_VIRTUAL, sets).start()
     client = Client(channel)
     yield emulator, client
     client.close()
@@ -62,7 +64,7 @@ def rig():
 
 
 def map_and_start(client: Client, node: int = 1, rpdo_type: int = 1) -> None:
-    """The master's PDO set-up, reduced: TPDO1/2 and RPDO1 as in drivers.cia402, then NMT start."""
+    """The master's PDO set-up, reduced: TPDO1/2 and RPDO1 as in rtctl.drivers.can.cia402.codec, then NMT start."""
     for comm, mapping, used in ((co.TPDO_COMM, co.TPDO_MAP, (co.TPDO1_MAP, co.TPDO2_MAP)),
                                 (co.RPDO_COMM, co.RPDO_MAP, (co.RPDO1_MAP,))):
         for p, entries in enumerate(used):
@@ -234,8 +236,9 @@ def test_bus_off_sends_an_error_frame_then_silence(rig):
 
 def test_a_scheduled_fault_happens_at_its_time(tmp_path):
     channel = f"emu_sched_{time.monotonic_ns()}"
-    cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel}", "driver.emulator.faults=[{kind: emcy, at: 0.01}]"])
-    with DriveEmulator(cfg.robot, cfg.loop.period, cfg.driver.params) as emulator:
+    sets = [f"driver.bus.channel={channel}", "emulator.faults=[{kind: emcy, at: 0.01}]"]
+    cfg = load_run(CAN_VIRTUAL, sets)
+    with build_emulator(CAN_VIRTUAL, sets) as emulator:
         client = Client(channel)
         map_and_start(client)
         for _ in range(3):

@@ -5,9 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers import cia402 as co
-
-
+from rtctl.drivers.can.cia402 import codec as co
 def hx(text: str) -> bytes:
     return bytes.fromhex(text)
 

@@ -10,15 +10,14 @@ import sys
 from pathlib import Path
 
 import pytest
+from support import RTCTL
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
 
 
 def rtctl(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "rtctl.cli", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run([*RTCTL, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
 def assert_one_line_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
@@ -172,8 +171,17 @@ def test_bench_prints_every_figure_and_writes_them(tmp_path):
     assert set(f["plant_step_us"]) == {"pymunk", "analytic"} and set(f["sim_speed_x"]) == {"pymunk", "analytic"}
     for key in ("controller_step_us", "tick_us"):
         assert f[key]["median"] > 0 and f[key]["p99"] >= f[key]["median"]
-    assert f["numba_vs_numpy_x"] > 1
     assert f["startup_s"]["cold"] > 0 and f["startup_s"]["warm"] > 0
+
+
+def test_the_numba_dnbs_step_beats_the_numpy_reference(tmp_path):
+    """benchmarks/numba_vs_numpy.py (the figure left rtctl bench with the test oracle it needs)."""
+    out = tmp_path / "ratio.json"
+    done = subprocess.run([sys.executable, str(REPO / "benchmarks" / "numba_vs_numpy.py"), "--calls", "2000",
+                           "--json", str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    f = json.loads(out.read_text())
+    assert f["numba_vs_numpy_x"] > 1
 
 
 def test_compare_cases_runs_every_profile_on_every_case_and_marks_what_does_not_apply(tmp_path):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from rtctl.clock import RealtimeClock
+from rtctl.runtime.clock import RealtimeClock
 
 T = 0.0025
 

@@ -11,9 +11,10 @@ import time
 from pathlib import Path
 
 
-from rtctl.loop import STOPPED
-from rtctl.status import query
-from rtctl.telemetry import read_telemetry
+from rtctl.runtime.loop import STOPPED
+from rtctl.runtime.status import query
+from rtctl.runtime.telemetry import read_telemetry
+from support import RTCTL
 
 REPO = Path(__file__).resolve().parents[1]
 # A VM here can stall for 10 ms or more: the overrun policy is loosened so that
@@ -59,9 +60,8 @@ class NotifyListener:
 
 def start_daemon(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, NotifyListener]:
     listener = NotifyListener(tmp_path / "notify.sock")
-    env = dict(os.environ, NOTIFY_SOCKET=str(listener.path), WATCHDOG_USEC="200000",
-               PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    cmd = [sys.executable, "-m", "rtctl.cli", "run", "--realtime", "--duration", "inf",
+    env = dict(os.environ, NOTIFY_SOCKET=str(listener.path), WATCHDOG_USEC="200000")
+    cmd = [*RTCTL, "run", "--realtime", "--duration", "inf",
            "--set", "driver.backend=analytic", "--set", f"telemetry.path={tmp_path / 'tel.csv'}",
            "--set", "telemetry.chunk_rows=50", "--set", f"status.socket={tmp_path / 'status.sock'}",
            "--summary-json", str(tmp_path / "summary.json"), *LENIENT, *extra]

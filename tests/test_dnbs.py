@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import yaml
 
-from rtctl.controllers.dnbs import DNBS, JointNetworks, Network, Params, dnbs_joint_step
-from rtctl.errors import ConfigError
-from rtctl.honn import term_set
-from rtctl.robot import Link, Robot
-from rtctl.schema import build
-from rtctl.trajectory import REF_AHEAD, REF_Q, REF_WIDTH
-from tests import dnbs_reference as ref_impl
+from rtctl.control.dnbs import DNBS, JointNetworks, Network, Params, dnbs_joint_step
+from rtctl.model.errors import ConfigError
+from rtctl.control.dnbs.honn import term_set
+from rtctl.model.robot import Link, Robot
+from rtctl.model.schema import build
+from rtctl.model.trajectory import REF_AHEAD, REF_Q, REF_WIDTH
+import dnbs_reference as ref_impl
 
 PROFILES = Path(__file__).resolve().parent.parent / "config" / "controllers"
 T = 0.0025

@@ -1,4 +1,4 @@
-"""rtctl.dynamics against the textbook two-link formulas, and the properties
+"""rtctl.model.dynamics against the textbook two-link formulas, and the properties
 any rigid-body model must have: symmetric positive definite inertia, energy
 conserved without friction, a payload that is just a point mass at the tip."""
 from __future__ import annotations
@@ -9,17 +9,17 @@ import math
 import numpy as np
 import pytest
 
-from drivers.analytic_plant import AnalyticPlant
-from drivers.base import Measurement
-from rtctl.dynamics import gravity_torque, kinetic_energy, potential_energy, rigid_body_terms, work_array
-from tests.oracle import TwoLinkArm
+from rtctl.drivers.sim.analytic_arm import AnalyticPlant
+from rtctl.drivers.base import Measurement
+from rtctl.model.dynamics import gravity_torque, kinetic_energy, potential_energy, rigid_body_terms, work_array
+from oracle import TwoLinkArm
 
 rng = np.random.default_rng(20110207)
 STATES = [(rng.uniform(-math.pi, math.pi, 2), rng.uniform(-5.0, 5.0, 2)) for _ in range(50)]
 
 
 def model_terms(robot, q, dq):
-    """M, C dq + g and g from rtctl.dynamics."""
+    """M, C dq + g and g from rtctl.model.dynamics."""
     body, n = robot.rigid_bodies(), robot.n_joints
     M, h, g = np.empty((n, n)), np.empty(n), np.empty(n)
     rigid_body_terms(q, dq, body, robot.gravity, M, h, work_array(n))

@@ -1,8 +1,8 @@
-"""rtctl.ekf: the scalar-output EKF training step (eqs. 14-16)."""
+"""rtctl.control.dnbs.ekf: the scalar-output EKF training step (eqs. 14-16)."""
 import numpy as np
 
-from rtctl.ekf import ekf_update
-from tests.dnbs_reference import ekf_step
+from rtctl.control.dnbs.ekf import ekf_update
+from dnbs_reference import ekf_step
 
 
 def random_spd(rng, n):

@@ -1,9 +1,9 @@
-"""rtctl.honn: term sets and the HONN regressor S(z) (eqs. 3-4)."""
+"""rtctl.control.dnbs.honn: term sets and the HONN regressor S(z) (eqs. 3-4)."""
 import numpy as np
 import pytest
 
-from rtctl.honn import TERM_SETS, honn_features, honn_output, term_set
-from tests.dnbs_reference import honn_regressor
+from rtctl.control.dnbs.honn import TERM_SETS, honn_features, honn_output, term_set
+from dnbs_reference import honn_regressor
 
 
 def features(z, scale, E):

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from numba.core.registry import CPUDispatcher
 
-from rtctl import runner
-from rtctl.config import load_run
-from rtctl.loop import Loop
-from rtctl.telemetry import read_telemetry
+from rtctl.runtime import runner
+from rtctl.runtime.config import load_run
+from rtctl.runtime.loop import Loop
+from rtctl.runtime.telemetry import read_telemetry
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT = REPO / "config" / "default.yaml"
@@ -67,7 +67,7 @@ def test_telemetry_row_holds_the_measurement_and_the_torque_applied_until_the_ne
 
 
 def test_a_nonfinite_weight_stops_the_run_with_torque_off_in_the_same_tick(tmp_path, monkeypatch):
-    from rtctl.controllers.dnbs import DNBS
+    from rtctl.control.dnbs import DNBS
     original = DNBS.step
 
     def poisoned(self, q, dq, ref, tau):

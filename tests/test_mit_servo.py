@@ -7,6 +7,7 @@ stalls); no test asserts a timing.
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import os
 import time
@@ -18,13 +19,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers import driver_class, mit
-from drivers.base import Measurement
-from drivers.mit_emulator import MitEmulator
-from drivers.mit_servo import MitServo
-from rtctl import runner
-from rtctl.config import load_run
-from rtctl.errors import ConfigError, DriverError
+from rtctl.drivers import driver_class
+
+from rtctl.drivers.can.mit import codec as mit
+from rtctl.drivers.base import Measurement
+from rtctl.emulators.mit import MitEmulator
+from rtctl.tools.emulate import build_emulator
+from rtctl.drivers.can.mit.master import MitServo
+from rtctl.runtime import runner
+from rtctl.runtime.config import load_run
+from rtctl.model.errors import ConfigError, DriverError
+from support import RTCTL
 
 REPO = Path(__file__).resolve().parents[1]
 MIT_VIRTUAL = REPO / "config" / "mit_virtual.yaml"
@@ -49,9 +54,10 @@ def wait_for(condition, timeout: float = 5.0) -> bool:
 def mit_run(*overrides, duration: float = 1.0, before=None):
     """The paper's run through the MIT protocol on a virtual bus of its own.
     Returns (summary, driver, emulator, parts); the emulator's ``trace`` holds the exact q per step."""
-    cfg = load_run(MIT_VIRTUAL, [f"driver.bus.channel={channel()}", f"loop.duration={duration}", *overrides])
+    sets = [f"driver.bus.channel={channel()}", f"loop.duration={duration}", *overrides]
+    cfg = load_run(MIT_VIRTUAL, sets)
     parts = runner.build(cfg)
-    emulator = MitEmulator(cfg.robot, cfg.loop.period, cfg.driver.params)
+    emulator = build_emulator(MIT_VIRTUAL, sets)
     emulator.trace = []
     emulator.start()
     try:
@@ -126,8 +132,9 @@ def test_open_fails_with_a_driver_error_when_no_motor_answers():
 
 
 def test_open_enters_motor_mode_and_its_replies_are_the_first_measurement():
-    cfg = load_run(MIT_VIRTUAL, [f"driver.bus.channel={channel()}", "driver.emulator.initial_q=[0.5, -1.0]"])
-    with MitEmulator(cfg.robot, T, cfg.driver.params) as emulator:
+    sets = [f"driver.bus.channel={channel()}", "emulator.initial_q=[0.5, -1.0]"]
+    cfg = load_run(MIT_VIRTUAL, sets)
+    with build_emulator(MIT_VIRTUAL, sets) as emulator:
         driver = MitServo(cfg.robot, T, cfg.driver.params)
         with driver:
             assert all(m.motor_mode for m in emulator.motors)
@@ -153,7 +160,7 @@ def test_the_paper_experiment_through_mit_tracks_close_to_the_direct_backend():
     rms error (22 urad); DNBS then acts on a staircase of that step.  The 12-bit torque (0.073 and
     0.0073 Nm per code) barely matters: ten times coarser changes the rms by under 1 %.  The bus adds
     no tick of delay (the reply to tick k's command is the state at tick k + 1, as on the direct
-    backend).  Measured (2 s, ``python -m drivers.mit_emulator``): rms 28.2 / 437.5 urad against
+    backend).  Measured (2 s, ``python -m rtctl.emulators.mit``): rms 28.2 / 437.5 urad against
     21.5 / 435.9 direct; exact-angle rms 44.8 / 481.9 against 23.6 / 439.2."""
     through, driver, emulator, parts = mit_run(duration=2.0)
     direct = direct_run(2.0)
@@ -195,7 +202,7 @@ def test_direction_and_zero_offset_map_motor_positions_to_joint_angles():
 # ====================================================================== faults
 def test_a_silent_motor_faults_and_the_safe_stop_sends_zero_torque_then_exit():
     summary, driver, emulator, _ = mit_run("driver.reply_deadline=0.15", "driver.miss_limit=3",
-                                           "driver.emulator.faults=[{kind: stop_replying, joint: 2, at: 0.1}]",
+                                           "emulator.faults=[{kind: stop_replying, joint: 2, at: 0.1}]",
                                            duration=0.5)
     assert len(summary["faults"]) == 1, summary
     f = summary["faults"][0]
@@ -211,7 +218,7 @@ def test_garbage_replies_are_counted_not_raised():
     limit and than the stale-measurement watchdog's 3 ticks (a tick without every reply keeps the
     last measurement and its stamp), so the run goes on."""
     summary, driver, emulator, _ = mit_run("driver.reply_deadline=0.15", "driver.miss_limit=5",
-                                           "driver.emulator.faults=[{kind: garbage_reply, joint: 1, at: 0.1, "
+                                           "emulator.faults=[{kind: garbage_reply, joint: 1, at: 0.1, "
                                            "duration: 0.005}]", duration=0.3)
     assert summary["faults"] == [], summary["faults"]
     assert summary["ticks"] == round(0.3 / T)
@@ -258,8 +265,9 @@ def test_any_received_frame_is_counted_or_used_never_raised(can_id, data, extend
 
 # ====================================================================== the emulator alone
 def _emulator_and_bus():
-    cfg = load_run(MIT_VIRTUAL, [f"driver.bus.channel={channel()}", "driver.emulator.command_timeout=0.05"])
-    emulator = MitEmulator(cfg.robot, T, cfg.driver.params).start()
+    sets = [f"driver.bus.channel={channel()}", "emulator.command_timeout=0.05"]
+    cfg = load_run(MIT_VIRTUAL, sets)
+    emulator = build_emulator(MIT_VIRTUAL, sets).start()
     bus = can.Bus(interface="virtual", channel=cfg.driver.params.bus["channel"])
     return emulator, bus
 
@@ -311,10 +319,10 @@ def test_rtctl_emulate_serves_a_mit_run_file_over_udp_multicast():
     import subprocess
     import sys
     port = 53000 + (os.getpid() * 7 + next(_unique)) % 9000
-    bus = ["driver.bus.interface=udp_multicast", "driver.bus.channel=239.74.163.9", f"driver.bus.port={port}"]
+    bus = ["driver.bus.interface=udp_multicast", "driver.bus.channel=ff01::7279:6374:6d", f"driver.bus.port={port}"]
     sets = [arg for o in bus for arg in ("--set", o)]
-    proc = subprocess.Popen([sys.executable, "-m", "rtctl.cli", "emulate", str(MIT_VIRTUAL), *sets], cwd=REPO,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    proc = subprocess.Popen([*RTCTL, "emulate", str(MIT_VIRTUAL), *sets], cwd=REPO,
+                            stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()
         assert "emulating 2 MIT-protocol motors (ids 1, 2) on udp_multicast" in line, line + proc.stderr.read()
@@ -330,9 +338,15 @@ def test_rtctl_emulate_serves_a_mit_run_file_over_udp_multicast():
     assert "emulator stopped after" in err
 
 
-def test_the_figures_helper_runs_the_same_direct_run_as_the_direct_config():
-    from drivers.mit_emulator import tracking_figures
-    figures = tracking_figures(str(MIT_VIRTUAL), 0.25)
+def test_the_figures_helper_runs_the_same_direct_run_as_the_direct_config(tmp_path):
+    """benchmarks/mit_tracking.py, run as a user runs it, against the installed rtctl."""
+    import subprocess
+    import sys
+    out = tmp_path / "figures.json"
+    done = subprocess.run([sys.executable, str(REPO / "benchmarks" / "mit_tracking.py"), str(MIT_VIRTUAL), "0.25",
+                           "--json", str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    figures = json.loads(out.read_text())
     assert figures["faults"] == []
     np.testing.assert_array_equal(figures["direct_rms"], rms(direct_run(0.25)))
     assert len(figures["mit_rms_exact"]) == 2

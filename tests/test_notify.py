@@ -7,7 +7,7 @@ import uuid
 
 import pytest
 
-from rtctl.notify import STATUS_MAX_CHARS, Notifier, NotifyError
+from rtctl.runtime.notify import STATUS_MAX_CHARS, Notifier, NotifyError
 
 
 class FakeClock:

@@ -13,10 +13,10 @@ import math
 import numpy as np
 import pytest
 
-from drivers.analytic_plant import AnalyticPlant
-from drivers.base import Measurement
-from drivers.pymunk_plant import PymunkPlant
-from tests.oracle import TwoLinkArm, closed_loop
+from rtctl.drivers.sim.analytic_arm import AnalyticPlant
+from rtctl.drivers.base import Measurement
+from rtctl.drivers.sim.pymunk_arm import PymunkPlant
+from oracle import TwoLinkArm, closed_loop
 
 PERIOD = 0.0025                                  # s
 OPEN_LOOP_TICKS = round(5.0 / PERIOD)

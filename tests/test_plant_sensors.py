@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from drivers.analytic_plant import AnalyticPlant
-from drivers.base import Measurement
-from drivers.pymunk_plant import PymunkPlant
-from rtctl.errors import ConfigError, DriverError
+from rtctl.drivers.sim.analytic_arm import AnalyticPlant
+from rtctl.drivers.base import Measurement
+from rtctl.drivers.sim.pymunk_arm import PymunkPlant
+from rtctl.model.errors import ConfigError, DriverError
 
 PERIOD = 0.0025
 BACKENDS = pytest.mark.parametrize("cls", [AnalyticPlant, PymunkPlant], ids=lambda c: c.__name__)
@@ -215,7 +215,7 @@ def test_reopening_starts_again_from_the_initial_state(arm_a):
 @pytest.mark.parametrize("plant_class", [AnalyticPlant, PymunkPlant])
 def test_periods_the_loop_skipped_are_integrated_with_the_torque_held(arm_a, plant_class):
     """Two plants, one read every period and one told of a skipped period: same state, same stamp."""
-    from drivers.base import Measurement
+    from rtctl.drivers.base import Measurement
     a = plant_class(arm_a, 0.0025, plant_class.Options())
     b = plant_class(arm_a, 0.0025, plant_class.Options())
     ma, mb = Measurement(2), Measurement(2)

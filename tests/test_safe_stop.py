@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from rtctl import runner
-from rtctl.config import load_run
-from rtctl.loop import RAMPING, RUNNING, STOPPED
-from rtctl.telemetry import read_telemetry
+from rtctl.runtime import runner
+from rtctl.runtime.config import load_run
+from rtctl.runtime.loop import RAMPING, RUNNING, STOPPED
+from rtctl.runtime.telemetry import read_telemetry
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT = REPO / "config" / "default.yaml"
@@ -65,7 +65,7 @@ def test_a_stop_request_ramps_down_and_is_not_a_fault(tmp_path):
         parts.trajectory.evaluate = evaluate
 
     loop_holder = {}
-    from rtctl import loop as loop_module
+    from rtctl.runtime import loop as loop_module
     original_init = loop_module.Loop.__init__
 
     def remember(self, *args, **kwargs):

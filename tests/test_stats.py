@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from drivers.base import Measurement
-from rtctl.stats import TrackingStats
-from rtctl.trajectory import REF_Q, REF_WIDTH
+from rtctl.drivers.base import Measurement
+from rtctl.runtime.stats import TrackingStats
+from rtctl.model.trajectory import REF_Q, REF_WIDTH
 
 T = 0.0025
 

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.errors import RtctlError
-from rtctl.telemetry import (Q_REF, TAU, TelemetryConfig, TelemetryWriter, columns_for, joint_column,
+from rtctl.model.errors import RtctlError
+from rtctl.runtime.telemetry import (Q_REF, TAU, TelemetryConfig, TelemetryWriter, columns_for, joint_column,
                              read_telemetry)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -105,7 +105,7 @@ def test_a_full_pool_grows_instead_of_dropping_rows(tmp_path):
 
 CHILD = textwrap.dedent("""\
     import sys, time
-    from rtctl.telemetry import TelemetryWriter
+    from rtctl.runtime.telemetry import TelemetryWriter
     writer = TelemetryWriter(sys.argv[1], ["t", "q1", "q2"], chunk_rows=10)
     k = 0
     def tick():
@@ -127,8 +127,8 @@ CHILD = textwrap.dedent("""\
 
 def test_sigkill_leaves_every_flushed_row_and_only_complete_lines(tmp_path):
     path = tmp_path / "run.csv"
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, env=env,
+    # run in tmp_path: a checkout in the working directory would shadow the installed rtctl
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, cwd=tmp_path,
                              text=True)
     try:
         assert child.stdout.readline() == "flushed\n"

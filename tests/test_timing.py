@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rtctl.timing import TickTiming
+from rtctl.runtime.timing import TickTiming
 
 
 def test_percentiles_are_within_two_percent_of_the_exact_ones():

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from rtctl import runner
-from rtctl.config import load_run
+from rtctl.runtime import runner
+from rtctl.runtime.config import load_run
 
 REPO = Path(__file__).resolve().parents[1]
 PROFILES = REPO / "config" / "controllers"

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.errors import ConfigError, TrajectoryError
-from rtctl.trajectory import (LOOKAHEAD_TICKS, PAPER_JOINTS, REF_AHEAD, REF_DDQ, REF_DQ, REF_Q,
+from rtctl.model.errors import ConfigError, TrajectoryError
+from rtctl.model.trajectory import (LOOKAHEAD_TICKS, PAPER_JOINTS, REF_AHEAD, REF_DDQ, REF_DQ, REF_Q,
                               REF_WIDTH, TRAJECTORIES, PaperJoint, PaperTrajectory,
                               SetpointTrajectory, TableTrajectory, build_trajectory)
 

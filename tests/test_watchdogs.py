@@ -6,12 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl import runner
-from drivers.base import Measurement
-from rtctl.config import WatchdogConfig, load_run
-from rtctl.errors import ConfigError
-from rtctl.trajectory import REF_WIDTH
-from rtctl.watchdogs import Watchdogs
+from rtctl.runtime import runner
+from rtctl.drivers.base import Measurement
+from rtctl.runtime.config import WatchdogConfig, load_run
+from rtctl.model.errors import ConfigError
+from rtctl.model.trajectory import REF_WIDTH
+from rtctl.runtime.watchdogs import Watchdogs
 
 T = 0.0025
 LIMIT = np.array([150.0, 15.0])

@@ -6,12 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl import runner
-from rtctl.config import load_run
-from rtctl.errors import ConfigError, RtctlError
-from rtctl.telemetry import TAU_CMD, read_telemetry
-from rtctl.trajectory import REF_WIDTH
-from rtctl.weights import load_weights, save_weights
+from rtctl.runtime import runner
+from rtctl.runtime.config import load_run
+from rtctl.model.errors import ConfigError, RtctlError
+from rtctl.runtime.telemetry import TAU_CMD, read_telemetry
+from rtctl.model.trajectory import REF_WIDTH
+from rtctl.runtime.weights import load_weights, save_weights
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT = REPO / "config" / "default.yaml"

@@ -1,0 +1,1 @@
+"""The run files shipped with rtctl, installed as the package data rtctl.bundled_config."""

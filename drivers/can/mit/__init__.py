@@ -1,0 +1,1 @@
+"""MIT / mini-cheetah protocol motors (CubeMars AK series): frame codec and master."""

@@ -1,0 +1,1 @@
+"""Simulated arms: physics engines behind one simulated driver (encoders and drives)."""

@@ -1,0 +1,6 @@
+"""``python -m rtctl``: the same as the ``rtctl`` command."""
+import sys
+
+from rtctl.cli import main
+
+sys.exit(main())

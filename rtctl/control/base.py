@@ -1,0 +1,78 @@
+"""The controller interface: a control law and its own memory, nothing else.
+
+A controller is a pure function of the measurement, the reference and its
+own state (weights, integrators): no I/O, no clock, no logging.  Its
+``step`` is called once per tick with preallocated arrays and must allocate
+nothing; the arithmetic lives in Numba kernels compiled by :meth:`warmup`,
+before the first tick.
+
+``decentralized`` controllers compute joint i's torque from joint i's
+angle, velocity and reference alone (one kernel call per joint, each seeing
+only its own slice); the others are centralized and say so.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import ClassVar
+
+import numpy as np
+from numba import njit
+
+from rtctl.model.robot import Robot
+from rtctl.model.trajectory import REF_WIDTH
+
+
+@njit(cache=True)
+def all_finite(a) -> bool:
+    """True if no entry of ``a`` is NaN or infinite; allocates nothing."""
+    for x in a.ravel():
+        if not np.isfinite(x):
+            return False
+    return True
+
+
+class Controller(ABC):
+    name: ClassVar[str]
+    decentralized: ClassVar[bool]
+    model_based: ClassVar[bool]
+    Params: ClassVar[type]
+
+    def __init__(self, robot: Robot, params, period: float):
+        self.robot = robot
+        self.params = params
+        self.period = period
+        self.n_joints = robot.n_joints
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Return to the initial memory (for DNBS: the seeded random weights)."""
+
+    @abstractmethod
+    def step(self, q: np.ndarray, dq: np.ndarray, ref: np.ndarray, tau: np.ndarray) -> None:
+        """Write the torque command (Nm) for every joint into ``tau``.
+
+        ``q``, ``dq``: measured angles (rad) and velocities (rad/s), shape (N,).
+        ``ref``: the reference, shape (N, REF_WIDTH), columns of :mod:`rtctl.model.trajectory`.
+        """
+
+    def warmup(self) -> None:
+        """Compile every kernel by running one step on zeros and a health check, then reset."""
+        n = self.n_joints
+        self.step(np.zeros(n), np.zeros(n), np.zeros((n, REF_WIDTH)), np.zeros(n))
+        self.is_finite()
+        self.reset()
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """The learned memory as named arrays (weights, covariances); empty if none."""
+        return {}
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`state_dict` returned."""
+
+    def start_warm(self) -> None:
+        """Called after :meth:`load_state` on a warm start (``--load-weights``): adapt the
+        restored memory to a start at rest.  Default: keep it as it is."""
+
+    def is_finite(self) -> bool:
+        """False once any internal state (weights, covariances) is NaN or infinite."""
+        return True

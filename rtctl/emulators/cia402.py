@@ -1,0 +1,650 @@
+"""CiA 402 servo drives on a python-can bus, moving a simulated arm.
+
+:class:`DriveEmulator` puts one emulated drive per joint on a bus (any
+python-can interface) and runs the arm on the pymunk physics
+(:class:`rtctl.drivers.sim.pymunk_arm.PymunkArm`), the same physics as the direct
+``pymunk`` backend.  Each drive (:class:`Cia402Drive`) answers NMT, expedited
+SDO, SYNC and its PDOs, produces heartbeat and EMCY, and enforces its own
+torque limit (0x6072, per-mille of the rated torque 0x6076) and its own command
+time-out: if no RPDO arrived for ``command_timeout`` seconds of SYNCs, its
+torque is zero.
+
+Timing, per SYNC, while any drive is Operational (the physics stands still
+otherwise): the plant advances one period with the torque held since the
+previous SYNC, each drive samples its joint and sends its synchronous
+TPDOs, then each drive actuates the RPDO it received since the previous SYNC
+(synchronous RPDOs, as in cyclic synchronous torque mode).  A command sent
+after SYNC k acts from SYNC k+1: the bus adds one tick of delay compared
+with the direct backend.
+
+Fault injection, by config (``emulator.faults``, at a time counted in
+SYNC periods) or by command (:meth:`DriveEmulator.inject` in the same
+process; from another process an SDO download to the drive's object 0x2001
+(parameter, u32 ms) then 0x2000 (fault code, u8), see
+:func:`inject_over_can`): drop or delay TPDOs, stop the heartbeat, raise an
+EMCY, enter Fault, leave Operational, go bus-off (an error frame with the
+bus-off flag, then silence; python-can has no way to make a virtual
+controller bus-off).
+
+The arm moves only on SYNC: a period the master skips (a late real-time
+loop) is a SYNC not sent, and the emulated arm stands still for it, unlike a
+real one.  When every drive is NMT-stopped (the master's safe stop), the arm
+is put back at its initial state and the fault schedule re-armed, so that
+consecutive runs against one ``rtctl emulate`` start alike.
+
+Frames this emulator cannot parse are counted in ``counters`` and answered
+where CANopen says so (an SDO abort), never raised.
+
+The protocol lives in :class:`Cia402Drive`; :class:`DriveEmulator` owns the
+bus, the plant, the clock and the fault schedule, so a second protocol (e.g.
+the MIT protocol of CubeMars drives) is one more drive class and a
+``_is_step`` rule.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from rtctl.drivers.can.cia402 import codec as co
+from rtctl.drivers.can.cia402.units import joint_scales
+from rtctl.emulators.bus import BusEmulator
+from rtctl.model.errors import ConfigError
+from rtctl.model.robot import Robot
+from rtctl.model.schema import param
+
+TWO_PI = 2.0 * math.pi
+FAULT_KINDS = ("drop_tpdo", "delay_tpdo", "stop_heartbeat", "emcy", "fault", "bus_off", "leave_operational")
+FAULT_CODES = {kind: i + 1 for i, kind in enumerate(FAULT_KINDS)}   # value written to 0x2000
+INJECT_INDEX, INJECT_PARAMETER_INDEX = 0x2000, 0x2001
+
+
+@dataclass(frozen=True)
+class InjectedFault:
+    """One fault the emulator injects on its own, at a time of the plant."""
+
+    kind: str = param(doc="what goes wrong", choices=FAULT_KINDS)
+    joint: int = param(1, doc="the joint whose drive misbehaves, from 1", ge=1)
+    at: float = param(0.0, doc="when, in SYNC periods since the first step of the plant", unit="s", ge=0)
+    duration: float = param(0.0, doc="drop_tpdo: how long (0: for ever)", unit="s", ge=0)
+    delay: float = param(0.0, doc="delay_tpdo: how late each TPDO is sent", unit="s", ge=0)
+    code: int = param(co.EMCY_GENERIC, doc="emcy, fault: the EMCY error code (fault with 0: no EMCY, the "
+                                           "statusword alone tells)", ge=0, le=0xFFFF)
+
+
+@dataclass(frozen=True)
+class EmulatorOptions:
+    """The ``emulator`` section of a ``can_servo`` run file: the drives' side, used only by ``rtctl emulate``."""
+
+    rated_torque: tuple[float, ...] = param((), doc="rated torque 0x6076 per drive; empty: the robot's "
+                                                    "torque limits", unit="Nm", gt=0)
+    max_torque_permille: int = param(1000, doc="the drives' own torque limit 0x6072 at power-on", ge=0, le=65535)
+    command_timeout: float = param(0.05, doc="a drive zeroes its torque when no RPDO came for this long "
+                                             "(counted in SYNC periods)", unit="s", gt=0)
+    command_latency: float = param(0.0, doc="for RPDOs that act on arrival: plant time from SYNC to the "
+                                            "command taking over (rounded to substeps); fixed, so that runs on "
+                                            "the simulated clock are reproducible", unit="s", ge=0)
+    substeps: int = param(10, doc="pymunk steps per SYNC period", ge=1)
+    initial_q: tuple[float, ...] = param((), doc="initial joint angles; empty: all zero", unit="rad")
+    faults: tuple[InjectedFault, ...] = param((), doc="faults injected on schedule")
+
+
+# =========================================================================== one drive
+class Cia402Drive:
+    """One CiA 402 drive in cyclic synchronous torque mode, as a pure state machine:
+    every handler returns the frames to send (a list of ``(cob_id, data)``)."""
+
+    def __init__(self, node: int, scale, rated_torque_nm: float, max_torque_permille: int,
+                 command_timeout_syncs: int):
+        self.node = node
+        self.scale = scale                # a rtctl.drivers.can.cia402.units.JointScale
+        self.timeout_syncs = command_timeout_syncs
+        self.od: dict[tuple[int, int], list] = {}     # (index, sub) -> [value, size, signed, writable]
+        self._build_od(rated_torque_nm, max_torque_permille)
+        self.nmt = co.PRE_OPERATIONAL
+        self.state = co.SWITCH_ON_DISABLED
+        self.torque_permille = 0          # actuated target torque
+        self.latched: tuple[int, int] | None = None
+        self.commanded = False            # an RPDO acted since the last SYNC
+        self.syncs_without_command = 0
+        self.last_controlword = 0
+        self.prev_counts: int | None = None
+        self.heartbeat_on = True
+        self.master_seen_at: float | None = None
+        self.events: list[str] = []       # what happened, for tests and logs
+        self.pending_bus_fault: tuple[str, float] | None = None   # for the emulator to carry out
+        self._velocity_counts = 0
+
+    # -- object dictionary ---------------------------------------------------------
+    def _build_od(self, rated_nm: float, max_permille: int) -> None:
+        def add(index, sub, value, size, signed=False, writable=True):
+            self.od[(index, sub)] = [value, size, signed, writable]
+        add(co.DEVICE_TYPE, 0, 0x0002_0000 | co.PROFILE_402, 4, writable=False)
+        add(co.ERROR_REGISTER, 0, 0, 1, writable=False)
+        add(co.CONSUMER_HEARTBEAT, 0, 1, 1, writable=False)
+        add(co.CONSUMER_HEARTBEAT, 1, 0, 4)
+        add(co.PRODUCER_HEARTBEAT, 0, 0, 2)
+        for i in range(4):
+            add(co.RPDO_COMM + i, 1, co.RPDO_BASE[i] + self.node | (0 if i == 0 else co.PDO_COB_INVALID), 4)
+            add(co.RPDO_COMM + i, 2, 255, 1)
+            add(co.TPDO_COMM + i, 1, co.TPDO_BASE[i] + self.node | (0 if i < 2 else co.PDO_COB_INVALID), 4)
+            add(co.TPDO_COMM + i, 2, 255, 1)
+            for base in (co.RPDO_MAP, co.TPDO_MAP):
+                add(base + i, 0, 0, 1)
+                for sub in range(1, 9):
+                    add(base + i, sub, 0, 4)
+        add(co.ERROR_CODE, 0, 0, 2, writable=False)
+        add(co.CONTROLWORD, 0, 0, 2)
+        add(co.STATUSWORD, 0, co.STATUSWORD_OF[co.SWITCH_ON_DISABLED], 2, writable=False)
+        add(co.MODES_OF_OPERATION, 0, 0, 1, signed=True)
+        add(co.MODES_OF_OPERATION_DISPLAY, 0, 0, 1, signed=True, writable=False)
+        add(co.POSITION_ACTUAL, 0, 0, 4, signed=True, writable=False)
+        add(co.VELOCITY_ACTUAL, 0, 0, 4, signed=True, writable=False)
+        add(co.TARGET_TORQUE, 0, 0, 2, signed=True)
+        add(co.MAX_TORQUE, 0, max_permille, 2)
+        add(co.RATED_TORQUE, 0, int(round(rated_nm * 1000)), 4, writable=False)
+        add(co.TORQUE_ACTUAL, 0, 0, 2, signed=True, writable=False)
+        add(INJECT_INDEX, 0, 0, 1)
+        add(INJECT_PARAMETER_INDEX, 0, 0, 4)
+
+    def get(self, index: int, sub: int = 0) -> int:
+        return self.od[(index, sub)][0]
+
+    def _set(self, index: int, sub: int, value: int) -> None:
+        self.od[(index, sub)][0] = value
+
+    @property
+    def rated_nm(self) -> float:
+        return self.get(co.RATED_TORQUE) / 1000.0
+
+    def joint_torque(self) -> float:
+        """The torque this drive puts on its joint now, Nm."""
+        if self.state != co.OPERATION_ENABLED or self.nmt != co.OPERATIONAL:
+            return 0.0
+        return self.scale.sign * self.torque_permille / 1000.0 * self.rated_nm
+
+    # -- NMT ---------------------------------------------------------------------------
+    def on_nmt(self, command: int) -> list:
+        self.master_seen_at = None        # the heartbeat consumer starts again with the next heartbeat
+        if command == co.NMT_START:
+            self.nmt = co.OPERATIONAL
+            return []
+        if command in (co.NMT_RESET_NODE, co.NMT_RESET_COMMUNICATION):
+            self._torque_off(co.SWITCH_ON_DISABLED)
+            self.nmt = co.PRE_OPERATIONAL
+            self.master_seen_at = None
+            return [co.heartbeat(self.node, co.BOOT_UP)]
+        # stopped or pre-operational: the PDOs stop, so the drive takes its torque off (0x1029 behaviour)
+        self.nmt = co.STOPPED if command == co.NMT_STOP else co.PRE_OPERATIONAL
+        self._torque_off(co.FAULT if self.state == co.FAULT else co.SWITCH_ON_DISABLED)
+        self.events.append(f"nmt {co.NMT_STATE_NAMES[self.nmt]}")
+        return []
+
+    # -- SDO server ----------------------------------------------------------------------
+    def on_sdo(self, can_id: int, data: bytes) -> list:
+        if self.nmt == co.STOPPED:
+            return []
+        try:
+            req = co.parse_sdo_request(can_id, data)
+        except co.FrameError:
+            index, sub = (int.from_bytes(data[1:3], "little"), data[3]) if len(data) >= 4 else (0, 0)
+            return [co.sdo_abort(self.node, index, sub, co.ABORT_COMMAND)]
+        entry = self.od.get((req.index, req.subindex))
+        if entry is None:
+            return [co.sdo_abort(self.node, req.index, req.subindex, co.ABORT_NO_OBJECT)]
+        value, size, signed, writable = entry
+        if req.kind == "upload":
+            raw = (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
+            return [co.sdo_upload_reply(self.node, req.index, req.subindex, raw)]
+        if not writable:
+            return [co.sdo_abort(self.node, req.index, req.subindex, co.ABORT_READ_ONLY)]
+        if len(req.data) != size:
+            return [co.sdo_abort(self.node, req.index, req.subindex, co.ABORT_LENGTH)]
+        entry[0] = int.from_bytes(req.data, "little", signed=signed)
+        out = self._after_write(req.index, req.subindex)
+        return [co.sdo_download_reply(self.node, req.index, req.subindex)] + out
+
+    def _after_write(self, index: int, sub: int) -> list:
+        if index == co.MODES_OF_OPERATION:
+            mode = self.get(index)
+            # only cyclic synchronous torque is implemented; other modes display 0 (none)
+            self._set(co.MODES_OF_OPERATION_DISPLAY, 0, mode if mode == co.CYCLIC_SYNC_TORQUE else 0)
+        elif index == co.CONTROLWORD:
+            self._apply_controlword(self.get(index))
+        elif index == INJECT_INDEX:
+            return self.inject(FAULT_KINDS[self.get(index) - 1] if 1 <= self.get(index) <= len(FAULT_KINDS)
+                               else "", self.get(INJECT_PARAMETER_INDEX) / 1000.0)
+        return []
+
+    # -- PDOs ------------------------------------------------------------------------------
+    def on_rpdo(self, number: int, can_id: int, data: bytes) -> bool:
+        """Take an RPDO: latched for the next SYNC (transmission type 0..240), or actuated
+        at once (254, 255); False if it does not fit its mapping."""
+        if self.nmt != co.OPERATIONAL or not self._pdo_valid(co.RPDO_COMM + number):
+            return False
+        values = self._unpack(co.RPDO_MAP + number, data)
+        if values is None:
+            return False
+        cw = values.get(co.CONTROLWORD, self.get(co.CONTROLWORD))
+        torque = values.get(co.TARGET_TORQUE, self.get(co.TARGET_TORQUE))
+        self.latched = (cw, torque)
+        if self.get(co.RPDO_COMM + number, 2) >= 254:
+            self._apply_latched()
+        return True
+
+    def acts_on_arrival(self) -> bool:
+        return self.get(co.RPDO_COMM, 2) >= 254
+
+    def sample(self, q: float) -> None:
+        """Take the joint's state at this SYNC into 0x6041/0x6064/0x606C/0x6077."""
+        counts = self.scale.counts(q)
+        prev = counts if self.prev_counts is None else self.prev_counts
+        self.prev_counts = counts
+        self._set(co.POSITION_ACTUAL, 0, _i32(counts))
+        self._velocity_counts = counts - prev
+        self._set(co.TORQUE_ACTUAL, 0, self.torque_permille if self.joint_torque() != 0.0 else 0)
+        self._set(co.STATUSWORD, 0, co.STATUSWORD_OF[self.state])
+
+    def set_velocity(self, period: float) -> None:
+        units = self._velocity_counts / period * self.scale.velocity_per_rad_s * TWO_PI / self.scale.cpr
+        self._set(co.VELOCITY_ACTUAL, 0, _i32(round(units)))
+
+    def tpdos(self) -> list:
+        """The synchronous TPDOs of this SYNC, from their mappings."""
+        if self.nmt != co.OPERATIONAL:
+            return []
+        out = []
+        for i in range(4):
+            cob = self.get(co.TPDO_COMM + i, 1)
+            if cob & co.PDO_COB_INVALID or not 1 <= self.get(co.TPDO_COMM + i, 2) <= 240:
+                continue
+            out.append((cob & 0x7FF, self._pack(co.TPDO_MAP + i)))
+        return out
+
+    def actuate(self) -> list:
+        """At SYNC, after sampling: apply the latched RPDO, or count a missing one."""
+        if self.nmt != co.OPERATIONAL:
+            return []
+        if self.latched is None and not self.commanded:
+            self.syncs_without_command += 1
+            if self.syncs_without_command == self.timeout_syncs and self.state == co.OPERATION_ENABLED:
+                self.torque_permille = 0
+                self.events.append("command timeout: torque zero")
+                return [co.emcy(self.node, co.EMCY_PDO_TIMEOUT)]
+            return []
+        self.commanded = False
+        self.syncs_without_command = 0
+        if self.latched is not None:
+            self._apply_latched()
+        self.commanded = False
+        return []
+
+    def _apply_latched(self) -> None:
+        cw, torque = self.latched
+        self.latched = None
+        self.commanded = True
+        self._set(co.CONTROLWORD, 0, cw)
+        self._set(co.TARGET_TORQUE, 0, torque)
+        self._apply_controlword(cw)
+        limit = self.get(co.MAX_TORQUE)
+        self.torque_permille = min(max(torque, -limit), limit) if self.state == co.OPERATION_ENABLED else 0
+
+    # -- CiA 402 power state machine ---------------------------------------------------------
+    def _apply_controlword(self, cw: int) -> None:
+        rising_reset = cw & 0x80 and not self.last_controlword & 0x80
+        self.last_controlword = cw
+        s = self.state
+        if s in (co.FAULT, co.FAULT_REACTION_ACTIVE):
+            if rising_reset:
+                self._set(co.ERROR_CODE, 0, 0)
+                self._set(co.ERROR_REGISTER, 0, 0)
+                self.state = co.SWITCH_ON_DISABLED
+                self.events.append("fault reset")
+            return
+        if cw & 0x82 == 0x00:                                  # disable voltage
+            new = co.SWITCH_ON_DISABLED
+        elif cw & 0x86 == 0x02:                                # quick stop: torque off, then disabled
+            new = co.SWITCH_ON_DISABLED if s in (co.OPERATION_ENABLED, co.QUICK_STOP_ACTIVE) else s
+            if s == co.OPERATION_ENABLED:
+                self.events.append("quick stop")
+        elif cw & 0x87 == 0x06:                                # shutdown
+            new = co.READY_TO_SWITCH_ON
+        elif cw & 0x8F == 0x07:                                # switch on / disable operation
+            new = co.SWITCHED_ON if s in (co.READY_TO_SWITCH_ON, co.SWITCHED_ON, co.OPERATION_ENABLED) else s
+        elif cw & 0x8F == 0x0F:                                # enable operation
+            ok = self.get(co.MODES_OF_OPERATION_DISPLAY) == co.CYCLIC_SYNC_TORQUE
+            new = co.OPERATION_ENABLED if ok and s in (co.READY_TO_SWITCH_ON, co.SWITCHED_ON,
+                                                        co.OPERATION_ENABLED) else s
+        else:
+            new = s
+        if new != s:
+            self.events.append(f"{s} -> {new}")
+        if new != co.OPERATION_ENABLED:
+            self.torque_permille = 0
+        self.state = new
+        self._set(co.STATUSWORD, 0, co.STATUSWORD_OF[new])
+
+    def enter_fault(self, code: int) -> list:
+        self._torque_off(co.FAULT)
+        self._set(co.ERROR_CODE, 0, code)
+        self._set(co.ERROR_REGISTER, 0, 0x01)
+        self.events.append(f"fault 0x{code:04X}")
+        return [co.emcy(self.node, code)] if code else []      # code 0: a drive that tells only by its statusword
+
+    def _torque_off(self, state: str) -> None:
+        self.torque_permille = 0
+        self.latched = None
+        self.state = state
+        self._set(co.STATUSWORD, 0, co.STATUSWORD_OF[state])
+
+    # -- heartbeat -------------------------------------------------------------------------
+    def on_master_heartbeat(self, now: float) -> None:
+        self.master_seen_at = now
+
+    def check_master(self, now: float) -> list:
+        """Heartbeat consumer 0x1016:1: the master's heartbeat must keep coming once it has started."""
+        entry = self.get(co.CONSUMER_HEARTBEAT, 1)
+        ms = entry & 0xFFFF
+        if ms == 0 or self.master_seen_at is None or self.nmt != co.OPERATIONAL:
+            return []
+        if now - self.master_seen_at > ms / 1000.0 and self.state != co.FAULT:
+            self.master_seen_at = None
+            return self.enter_fault(co.EMCY_HEARTBEAT)
+        return []
+
+    def master_node(self) -> int:
+        return (self.get(co.CONSUMER_HEARTBEAT, 1) >> 16) & 0x7F
+
+    # -- faults on command ----------------------------------------------------------------
+    def inject(self, kind: str, parameter_s: float = 0.0) -> list:
+        """Faults that are the drive's own (the emulator handles the bus-level ones)."""
+        self.events.append(f"inject {kind}")
+        if kind == "stop_heartbeat":
+            self.heartbeat_on = False
+        elif kind == "emcy":
+            return [co.emcy(self.node, co.EMCY_GENERIC)]
+        elif kind == "fault":
+            return self.enter_fault(co.EMCY_OVERCURRENT)
+        elif kind == "leave_operational":
+            self.nmt = co.PRE_OPERATIONAL
+            self._torque_off(co.SWITCH_ON_DISABLED)
+            return [co.heartbeat(self.node, co.PRE_OPERATIONAL)]
+        else:
+            self.pending_bus_fault = (kind, parameter_s)
+        return []
+
+    # -- PDO mapping --------------------------------------------------------------------
+    def _pdo_valid(self, comm_index: int) -> bool:
+        return not self.get(comm_index, 1) & co.PDO_COB_INVALID
+
+    def _mapping(self, map_index: int) -> list[tuple[int, int, int]]:
+        n = min(self.get(map_index, 0), 8)
+        out = []
+        for sub in range(1, n + 1):
+            e = self.get(map_index, sub)
+            out.append((e >> 16, (e >> 8) & 0xFF, e & 0xFF))
+        return out
+
+    def _pack(self, map_index: int) -> bytes:
+        raw = b""
+        for index, sub, bits in self._mapping(map_index):
+            value = self.od.get((index, sub), [0])[0]
+            raw += (value & ((1 << bits) - 1)).to_bytes(bits // 8, "little")
+        return raw[:8]
+
+    def _unpack(self, map_index: int, data: bytes) -> dict | None:
+        mapping = self._mapping(map_index)
+        if sum(bits // 8 for _, _, bits in mapping) != len(data):
+            return None
+        values, at = {}, 0
+        for index, sub, bits in mapping:
+            n = bits // 8
+            signed = self.od.get((index, sub), [0, 0, False])[2]
+            values[index] = int.from_bytes(data[at:at + n], "little", signed=signed)
+            at += n
+        return values
+
+
+def _i32(value: int) -> int:
+    return min(max(value, -(1 << 31)), (1 << 31) - 1)
+
+
+# ====================================================================== the emulator
+class DriveEmulator(BusEmulator):
+    """The drives of ``drive_options.nodes`` on ``bus``, moving ``robot`` (see module doc).
+
+    ``drive_options`` is the run's ``can_servo`` driver section
+    (:class:`rtctl.drivers.can.cia402.master.CanServoOptions`: nodes, units, bus), ``options``
+    the run's ``emulator`` section; ``bus`` is an open python-can bus, or None to open one from
+    ``drive_options.bus``.
+    """
+
+    thread_name = "cia402-emulator"
+    Options = EmulatorOptions
+
+    def __init__(self, robot: Robot, period: float, drive_options, options: EmulatorOptions = EmulatorOptions(),
+                 bus: can.BusABC | None = None):
+        n = robot.n_joints
+        self.robot, self.period, self.drive_options, self.options = robot, period, drive_options, options
+        rated = options.rated_torque or tuple(float(v) for v in robot.torque_limits())
+        if len(rated) != n:
+            raise ConfigError(f"emulator.rated_torque: {len(rated)} values for {n} joints")
+        timeout_syncs = max(1, int(math.ceil(options.command_timeout / period - 1e-9)))
+        scales = joint_scales(robot, drive_options)
+        self.drives = [Cia402Drive(node, scale, rated[i], options.max_torque_permille, timeout_syncs)
+                       for i, (node, scale) in enumerate(zip(drive_options.nodes, scales))]
+        self.by_node = {d.node: d for d in self.drives}
+        self.torque_limit = robot.torque_limits()
+        self.q = np.zeros(n)                          # the plant's exact state after the last step
+        self.dq = np.zeros(n)
+        self.tau_start = np.zeros(n)                  # joint torques at the start of the period, Nm
+        self.tau_end = np.zeros(n)
+        self._switch = [0] * n                        # substep at which a torque acted on arrival
+        self._substep_tau = np.zeros(n)
+        self._sync_at = 0.0
+        super().__init__(robot, period, options.substeps, options.initial_q, drive_options.bus, bus)
+        self.runs = 0                                 # runs ended (every drive NMT-stopped)
+        self._schedule = sorted(options.faults, key=lambda f: f.at)
+        self._drop_until: dict[int, float] = {}      # node -> step time until which its TPDOs are dropped
+        self._delay: dict[int, float] = {}           # node -> s added before its TPDOs
+        self._silent: set[int] = set()               # nodes gone bus-off
+        self._next_heartbeat: dict[int, float] = {}
+        self._boot()
+
+    def _boot(self) -> None:
+        for d in self.drives:
+            self._send(d.node, [co.heartbeat(d.node, co.BOOT_UP)])
+
+    # -- running -------------------------------------------------------------------
+    def describe(self) -> str:
+        bus = self.drive_options.bus
+        return (f"{len(self.drives)} CiA 402 drives (nodes {', '.join(str(d.node) for d in self.drives)}) "
+                f"on {bus.get('interface')} {bus.get('channel') or ''}")
+
+    # -- frames ------------------------------------------------------------------------
+    def handle(self, msg: can.Message, now: float) -> None:
+        """One received frame; never raises for a frame's content."""
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            self.counters["ignored"] += 1
+            return
+        fn, node = co.function_of(msg.arbitration_id)
+        data = bytes(msg.data)
+        try:
+            self._dispatch(fn, node, msg.arbitration_id, data, now)
+        except co.FrameError:
+            self.counters["malformed"] += 1
+
+    def _dispatch(self, fn: str, node: int, can_id: int, data: bytes, now: float) -> None:
+        drive = self.by_node.get(node)
+        if node in self._silent and fn not in ("sync", "nmt"):
+            return                                   # a bus-off drive hears nothing either
+        if fn == "sync":
+            self.counters["sync"] += 1
+            self._on_sync(now)
+        elif fn == "nmt":
+            command, target = co.parse_nmt(can_id, data)
+            for d in self.drives:
+                if target in (0, d.node) and command in (co.NMT_RESET_NODE, co.NMT_RESET_COMMUNICATION):
+                    self._silent.discard(d.node)     # a reset brings a bus-off drive back
+                if target in (0, d.node) and d.node not in self._silent:
+                    self._send(d.node, d.on_nmt(command))
+            if self.steps and all(d.nmt == co.STOPPED or d.node in self._silent for d in self.drives):
+                self._reset_arm()
+        elif fn == "sdo_rx" and drive is not None:
+            self._send(node, drive.on_sdo(can_id, data))
+            self._take_bus_fault(drive)
+        elif fn.startswith("rpdo") and drive is not None:
+            if not drive.on_rpdo(int(fn[4]) - 1, can_id, data):
+                self.counters["bad_rpdo"] += 1
+            elif drive.acts_on_arrival():
+                self._on_rpdo_arrival(self.drives.index(drive), now)
+        elif fn == "heartbeat" and any(d.master_node() == node for d in self.drives):
+            co.parse_heartbeat(can_id, data)
+            for d in self.drives:
+                if d.master_node() == node:
+                    d.on_master_heartbeat(now)
+        elif drive is not None and fn in ("tpdo1", "tpdo2", "tpdo3", "tpdo4", "emcy", "sdo_tx", "heartbeat"):
+            self.counters["own"] += 1            # our own frames, echoed by udp_multicast
+        else:
+            self.counters["unknown"] += 1
+
+    def _on_sync(self, now: float) -> None:
+        """Step the plant, sample, send TPDOs, actuate the latched RPDOs."""
+        if not any(d.nmt == co.OPERATIONAL for d in self.drives):
+            return
+        self._run_schedule()
+        for i, d in enumerate(self.drives):
+            self.tau_end[i] = d.joint_torque()
+        if self.steps == 0:
+            self.arm.state(self.q, self.dq)          # the first SYNC samples the initial state
+        else:
+            self._step_arm()
+        self.steps += 1
+        self._sync_at = now
+        t_step = self.steps * self.period
+        for i, d in enumerate(self.drives):
+            d.sample(float(self.q[i]))
+            d.set_velocity(self.period)
+        for d in self.drives:
+            if self._drop_until.get(d.node, -1.0) >= t_step:
+                self.counters["dropped"] += 1
+                continue
+            delay = self._delay.get(d.node, 0.0)
+            if delay:
+                time.sleep(delay)                        # late on the bus: after the master's deadline
+            self._send(d.node, d.tpdos())
+        for i, d in enumerate(self.drives):
+            self._send(d.node, d.actuate())
+            self.tau_start[i] = d.joint_torque()
+            self._switch[i] = 0
+
+    def _step_arm(self) -> None:
+        """One SYNC period, substep by substep: joint i feels ``tau_start[i]`` for its first
+        ``_switch[i]`` substeps and ``tau_end[i]`` for the rest (a command acted on arrival,
+        part-way through the period), each clamped to the drive's torque limit."""
+        tau, limit = self._substep_tau, self.torque_limit
+        for s in range(self.options.substeps):
+            for i in range(tau.shape[0]):
+                t = self.tau_start[i] if s < self._switch[i] else self.tau_end[i]
+                tau[i] = min(max(t, -limit[i]), limit[i])
+            self.arm.advance(tau, self.arm.substep)
+        self.arm.state(self.q, self.dq)
+
+    def _on_rpdo_arrival(self, i: int, now: float) -> None:
+        """A command acted on arrival: it takes over ``command_latency`` into the current period."""
+        emu = self.options
+        self._switch[i] = min(emu.substeps, int(round(emu.command_latency / (self.period / emu.substeps))))
+
+    def _reset_arm(self) -> None:
+        """Every drive NMT-stopped (or bus-off): the run is over.  The arm goes back to its initial
+        state and the fault schedule starts again, so that runs against one emulator start alike."""
+        self.runs += 1
+        self.restart_arm()
+        self.steps = 0
+        self.tau_start[:] = 0.0
+        self.tau_end[:] = 0.0
+        self._schedule = sorted(self.options.faults, key=lambda f: f.at)
+        self._drop_until.clear()
+        self._delay.clear()
+        for d in self.drives:
+            d.prev_counts = None
+            d.heartbeat_on = True
+
+    def periodic(self, now: float) -> None:
+        """Heartbeats produced and consumed, on the wall clock."""
+        for d in self.drives:
+            self._send(d.node, d.check_master(now))
+            ms = d.get(co.PRODUCER_HEARTBEAT)
+            if ms == 0 or not d.heartbeat_on:
+                continue
+            due = self._next_heartbeat.get(d.node, 0.0)
+            if now >= due:
+                self._send(d.node, [co.heartbeat(d.node, d.nmt)])
+                self._next_heartbeat[d.node] = max(due + ms / 1000.0, now)
+
+    def _send(self, node: int, frames: list) -> None:
+        if node in self._silent:
+            return
+        for cob_id, data in frames:
+            try:
+                self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+                self.counters["sent"] += 1
+            except can.CanError:
+                self.counters["send_error"] += 1
+
+    # -- faults ------------------------------------------------------------------------
+    def inject(self, kind: str, joint: int = 1, duration: float = 0.0, delay: float = 0.0,
+               code: int = co.EMCY_GENERIC) -> None:
+        """Inject a fault now on the drive of ``joint`` (from 1); thread-safe."""
+        if kind not in FAULT_KINDS:
+            raise ValueError(f"unknown fault {kind!r}; known: {', '.join(FAULT_KINDS)}")
+        with self._lock:
+            self._inject(InjectedFault(kind, joint, 0.0, duration, delay, code))
+
+    def _inject(self, f: InjectedFault) -> None:
+        d = self.drives[f.joint - 1]
+        t_step = self.steps * self.period
+        if f.kind == "drop_tpdo":
+            self._drop_until[d.node] = t_step + f.duration if f.duration > 0 else math.inf
+        elif f.kind == "delay_tpdo":
+            self._delay[d.node] = min(f.delay, 1.0)         # a longer stall would only hang the emulator
+        elif f.kind == "bus_off":
+            self.bus.send(can.Message(arbitration_id=co.CAN_ERR_BUSOFF, is_error_frame=True, dlc=8,
+                                      data=bytes(8), is_extended_id=False))
+            self._silent.add(d.node)
+            d.enter_fault(co.EMCY_GENERIC)          # its EMCY cannot leave: the drive is off the bus
+            d.events.append("bus-off")
+        elif f.kind in ("emcy", "fault"):
+            frames = [co.emcy(d.node, f.code)] if f.kind == "emcy" else d.enter_fault(f.code)
+            d.events.append(f"inject {f.kind}")
+            self._send(d.node, frames)
+        else:
+            self._send(d.node, d.inject(f.kind))
+
+    def _take_bus_fault(self, drive: Cia402Drive) -> None:
+        """A fault commanded over SDO that the emulator, not the drive, carries out."""
+        pending = drive.pending_bus_fault
+        if pending:
+            drive.pending_bus_fault = None
+            kind, parameter = pending
+            if kind in FAULT_KINDS:
+                joint = self.drives.index(drive) + 1
+                self._inject(InjectedFault(kind, joint, 0.0, duration=parameter if kind == "drop_tpdo" else 0.0,
+                                           delay=parameter if kind == "delay_tpdo" else 0.0))
+
+    def _run_schedule(self) -> None:
+        t_step = self.steps * self.period
+        while self._schedule and self._schedule[0].at <= t_step + 1e-12:
+            self._inject(self._schedule.pop(0))
+
+
+def inject_over_can(bus: can.BusABC, node: int, kind: str, parameter_s: float = 0.0) -> None:
+    """Command a fault on an emulated drive in another process: SDO downloads to
+    0x2001 (parameter, ms) and 0x2000 (fault code).  The replies are not awaited."""
+    for cob_id, data in (co.sdo_download(node, INJECT_PARAMETER_INDEX, 0, int(parameter_s * 1000), 4),
+                         co.sdo_download(node, INJECT_INDEX, 0, FAULT_CODES[kind], 1)):
+        bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+        time.sleep(0.002)

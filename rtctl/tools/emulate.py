@@ -1,0 +1,43 @@
+"""``rtctl emulate``: the emulated drives of a CAN run file, on its bus, until SIGTERM or SIGINT.
+
+The drives' protocol follows the run file's ``driver.backend``; their own
+options (faults, rated torques, the arm's start) are the run file's
+``emulator`` section, which the daemon leaves out (``rtctl keys emulator``).
+"""
+from __future__ import annotations
+
+import importlib
+
+from rtctl.model.errors import ConfigError
+from rtctl.runtime.config import load_run, load_section
+
+# driver backend -> the emulator of its drives
+EMULATORS = {
+    "can_servo": "rtctl.emulators.cia402:DriveEmulator",
+    "mit_servo": "rtctl.emulators.mit:MitEmulator",
+}
+
+
+def emulator_class(backend: str) -> type:
+    """The emulator class of a driver backend's drives; ConfigError for a backend without one."""
+    try:
+        module, cls = EMULATORS[backend].split(":")
+    except KeyError:
+        raise ConfigError(f"driver.backend: {backend!r} has no emulated drives; rtctl emulate needs a run file "
+                          f"of {' or '.join(sorted(EMULATORS))}") from None
+    return getattr(importlib.import_module(module), cls)
+
+
+def build_emulator(path, overrides: list[str] = (), bus=None):
+    """The emulator of a run file's drives (not started): the run's robot, period and driver
+    section, the ``emulator`` section validated with the file's locations."""
+    cfg = load_run(path, overrides)
+    cls = emulator_class(cfg.driver.name)
+    options = load_section(path, overrides, "emulator", cls.Options)
+    return cls(cfg.robot, cfg.loop.period, cfg.driver.params, options, bus)
+
+
+def serve(path, overrides: list[str], log) -> int:
+    """``rtctl emulate``: serve in this process until SIGTERM or SIGINT."""
+    from rtctl.emulators.bus import serve_until_signalled
+    return serve_until_signalled(build_emulator(path, overrides), log)

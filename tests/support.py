@@ -1,0 +1,71 @@
+"""What the tests share: paths, the reference robots, how to start rtctl, and the local-CAN guard.
+
+The tests run against the installed rtctl (``pip install '.[test]'``, or
+``pip install -e '.[test]'`` while developing): its ``drivers/`` folder
+installs as ``rtctl.drivers``, which the checkout's ``rtctl/`` folder alone
+does not have.  Commands are started the way a user starts them, as the
+``rtctl`` console script beside this Python.
+"""
+from __future__ import annotations
+
+import dataclasses
+import ipaddress
+import socket
+import sys
+from pathlib import Path
+
+from rtctl.model.robot import Robot
+from rtctl.runtime.config import load_robot
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config"
+ROBOTS = CONFIG / "robots"
+RTCTL = [str(Path(sys.executable).with_name("rtctl"))]
+
+# The udp_multicast group of every test and demo file: interface-local (scope 1), so the kernel
+# loops it back and never puts a frame on a network link.
+LOCAL_GROUP = "ff01::7279:6374:6c"
+
+
+def arm_a_robot() -> Robot:
+    return load_robot(ROBOTS / "arm_a.yaml")
+
+
+def pelican_robot() -> Robot:
+    return load_robot(ROBOTS / "pelican.yaml")
+
+
+def three_link_robot() -> Robot:
+    return load_robot(ROBOTS / "three_link.yaml")
+
+
+def without_friction(robot: Robot) -> Robot:
+    """The same robot with viscous and Coulomb friction set to zero."""
+    links = tuple(dataclasses.replace(lk, viscous=0.0, coulomb=0.0) for lk in robot.links)
+    return dataclasses.replace(robot, links=links)
+
+
+def in_private_network_namespace() -> bool:
+    """True if loopback is this process's only network interface (``unshare -n``: nothing can leave)."""
+    return [name for _, name in socket.if_nameindex()] == ["lo"]
+
+
+def check_local_channel(channel: str) -> None:
+    """Refuse a udp_multicast group that routes out of the network card.
+
+    On these machines an IPv4 group or an IPv6 group wider than interface-local
+    (ff02::, python-can's default ff15::, ...) leaves through eth0 and reaches
+    every host on the segment; only ff01::/16 stays in the kernel.  Inside a
+    private network namespace any group is local.
+    """
+    if in_private_network_namespace():
+        return
+    try:
+        group = ipaddress.ip_address(channel)
+    except ValueError:
+        raise AssertionError(f"udp_multicast channel {channel!r} is not a multicast address") from None
+    local = group.version == 6 and group.is_multicast and (int(group) >> 112) & 0xF == 1
+    if not local:
+        raise AssertionError(
+            f"udp_multicast channel {channel} would send test frames out of the network card: use an "
+            f"interface-local IPv6 group (ff01::/16, e.g. {LOCAL_GROUP}) or run in a private network namespace")
