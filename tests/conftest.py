@@ -1,4 +1,4 @@
-"""Shared fixtures: the reference robots of config/robots/*.yaml (reference.md, section 2),
+"""Shared fixtures: the reference robots of config/robots/*.yaml (docs/plant.md),
 and the guard that keeps every test's CAN traffic on this machine."""
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The exact two-link arm, as a yardstick for the simulated plants.
 
-Written out from the textbook formulas (reference.md, section 2) and
+Written out from the textbook formulas (docs/plant.md) and
 independent of :mod:`rtctl.model.dynamics`:
 
     M(q) ddq + C(q, dq) dq + g(q) + fv dq + fc sign(dq) = tau,
@@ -29,7 +29,7 @@ MAX_SEGMENTS = 50  # friction mode switches within one period before giving up
 
 @dataclass(frozen=True)
 class TwoLinkArm:
-    """Parameters of reference.md's two-link arm (SI units)."""
+    """Parameters of the two-link arm of docs/plant.md (SI units)."""
 
     l1: float
     lc1: float

@@ -1,5 +1,5 @@
 # Decentralized PID, model-free; gains for arm A at T = 2.5 ms with the torque
-# applied in the same tick (docs/reference.md section 2: RMS 1.1e-4 / 2.0e-4 rad).
+# applied in the same tick (docs/plant.md, Baselines: RMS 1.1e-4 / 2.0e-4 rad).
 # With a one-tick actuation delay these go unstable: use kp [20000, 1500],
 # ki [2.0e+5, 1.0e+4], kd [150, 8] there.
 type: pid

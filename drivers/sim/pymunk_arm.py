@@ -1,6 +1,6 @@
 """A planar N-link arm simulated by the pymunk (Chipmunk2D) physics engine (backend ``pymunk``).
 
-Built per reference.md section 3 so that pymunk is a faithful plant:
+Built so that pymunk is a faithful plant (docs/plant.md says why each choice):
 
 - one body per link, placed at the link's centre of mass with its mass and
   its moment about that centre; no shapes, so nothing collides;
