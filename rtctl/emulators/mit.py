@@ -35,7 +35,6 @@ Frames the emulator cannot parse are counted in ``counters``, never raised.
 from __future__ import annotations
 
 import math
-import time
 from collections import deque
 from dataclasses import dataclass
 

@@ -5,7 +5,7 @@ the payload bytes; every decoder takes the id and the payload and returns a
 small typed value or raises :class:`FrameError`, which names the CAN id, so a
 malformed frame can be counted by the caller instead of crashing it.
 
-COB-IDs of node N (1..127), after reference.md section 4::
+COB-IDs of node N (1..127), after ``docs/can.md`` (Frames)::
 
     NMT 0x000 [command, N]        SYNC 0x080 (no payload)
     EMCY 0x080+N                  heartbeat 0x700+N [state]

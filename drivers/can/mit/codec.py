@@ -1,6 +1,6 @@
 """The MIT / mini-cheetah CAN protocol of CubeMars AK-series drives: frames only, no I/O.
 
-After reference.md section 4 and the mini-cheetah motor firmware (Ben Katz).
+After ``docs/can.md`` (the second protocol) and the mini-cheetah motor firmware (Ben Katz).
 Classic CAN base frames, big-endian bit fields:
 
     command, master -> motor, CAN id = motor id, 8 bytes:

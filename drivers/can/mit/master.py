@@ -1,8 +1,12 @@
 """``mit_servo``: CubeMars AK-series (mini-cheetah) motors in pure torque mode over python-can.
 
 One motor per joint on one bus, speaking the MIT protocol (:mod:`rtctl.drivers.can.mit.codec`).
-The bus is python-can's own: ``driver.bus`` is passed to ``can.Bus(**bus)``
-unchanged.
+It is a :class:`rtctl.drivers.can.bus.CyclicCanDriver`: the base owns the bus
+(python-can's own: ``driver.bus`` is passed to ``can.Bus(**bus)`` unchanged),
+sending, draining and collecting frames, the misses in a row, error frames
+(counted; bus-off latches), ``counters`` and ``events``.  This module adds the
+protocol: motor mode, one command and one reply per motor and tick, and what a
+reply means (frames: ``docs/can.md``).
 
 Lifecycle (see :mod:`rtctl.drivers.base`):
 
@@ -26,11 +30,12 @@ through an emulator stepping one period per command set
 the torque as the motor decodes it (12 bits over [-t_max, t_max], truncated
 as the firmware does).
 
-Faults, latched through :meth:`Driver._latch_fault`: a motor's reply missing
-(or late) for ``miss_limit`` ticks in a row, a reply naming a driver id
-that is none of ours, an error frame with the bus-off flag, a send that
-fails.  Malformed frames (wrong DLC, on the reply id) and unexpected ones
-(other ids, remote, extended) are counted in ``counters``, never raised.
+Faults, latched (the loop checks ``fault`` every tick): a motor's reply
+missing (or late) for ``miss_limit`` ticks in a row, a reply naming a driver
+id that is none of ours; and, from the base, an error frame with the bus-off
+flag, a send that fails.  Malformed frames (wrong DLC, on the reply id) and
+unexpected ones (other ids, remote, extended) are counted in ``counters``,
+never raised.
 
 Units per joint: q = direction (p - zero_offset), dq = direction v, where p
 and v are the motor's output-side position (rad) and velocity (rad/s);
@@ -40,16 +45,14 @@ robot's torque limits).
 from __future__ import annotations
 
 import time
-from collections import Counter
 from dataclasses import dataclass
 
 import can
 import numpy as np
 
-from rtctl.drivers.can.cia402 import codec as co
+from rtctl.drivers.base import Measurement
+from rtctl.drivers.can.bus import CyclicCanDriver
 from rtctl.drivers.can.mit import codec as mit
-from rtctl.drivers.base import Driver, Measurement
-from rtctl.drivers.can.bus import open_bus, send
 from rtctl.model.errors import ConfigError, DriverError
 from rtctl.model.robot import Robot
 from rtctl.model.schema import param
@@ -111,27 +114,22 @@ def _per_joint(values, n: int, key: str, default) -> np.ndarray:
     return np.array(values, dtype=float)
 
 
-class MitServo(Driver):
+class MitServo(CyclicCanDriver):
     """AK motors over the MIT protocol (see module doc).  ``bus`` may be given already open (tests)."""
 
     Options = MitServoOptions
+    backend = "mit_servo"
 
     def __init__(self, robot: Robot, period: float, options: MitServoOptions, bus: can.BusABC | None = None):
-        super().__init__(robot, period, options)
+        super().__init__(robot, period, options, bus)   # no error limit: error frames are only counted
         self.ranges, self.sign, self.offset = joint_setup(robot, options)
         self.motors = list(options.motors)
         self._joint_of = {m: i for i, m in enumerate(self.motors)}
-        self.bus = bus
-        self._own_bus = bus is None
-        self.counters: Counter = Counter()
-        self.events: list[str] = []
-        self.last_malformed = ""
         n = self.n_joints
         self._p = np.zeros(n)                      # motor-side reply values of this tick
         self._v = np.zeros(n)
         self.torque_actual = np.zeros(n)           # joint side, Nm, from the replies
         self._got = [False] * n
-        self._misses = [0] * n
         self._outstanding = False                  # commands sent, replies not yet collected
         self._sent_at = 0.0
         self._fresh = False                        # replies in hand not yet given out (after open)
@@ -140,25 +138,19 @@ class MitServo(Driver):
         self._zero = list(self._frames)
 
     # ================================================================ lifecycle
-    def _open(self) -> None:
-        if self.bus is None:
-            self.bus = open_bus(self.options.bus, "mit_servo")
-        try:
-            self._enter_motor_mode()
-        except BaseException:
-            self._close()
-            raise
+    def _setup(self) -> None:
+        self._enter_motor_mode()
 
     def _enter_motor_mode(self) -> None:
-        self._drain()
+        self.drain()
         deadline = time.monotonic() + self.options.open_timeout
-        self._got = [False] * self.n_joints
+        self._expect_replies()
         while not all(self._got):
             for i, m in enumerate(self.motors):
                 if not self._got[i]:
-                    self._send(*mit.special(m, "enter"))
+                    self.send(*mit.special(m, "enter"))
             self._motor_mode = True
-            self._collect(time.monotonic() + self.options.reply_deadline)
+            self.collect(time.monotonic() + self.options.reply_deadline)
             if not all(self._got) and time.monotonic() > deadline:
                 missing = [m for m, g in zip(self.motors, self._got) if not g]
                 raise DriverError(f"mit_servo: motor(s) {missing} do not answer enter motor mode within "
@@ -171,34 +163,30 @@ class MitServo(Driver):
     def _enable(self) -> None:
         if not self._motor_mode:
             self._enter_motor_mode()
-        if self._fault is not None:
-            raise DriverError(f"mit_servo: cannot enable: {self._fault}")
+        if self.fault is not None:
+            raise DriverError(f"mit_servo: cannot enable: {self.fault}")
 
     def _disable(self) -> None:
         """Safe stop: zero torque to every motor, then exit motor mode; never raises."""
         for frame in self._zero:
-            self._send(*frame, quiet=True)
+            self.send(*frame, quiet=True)
         for m in self.motors:
-            self._send(*mit.special(m, "exit"), quiet=True)
+            self.send(*mit.special(m, "exit"), quiet=True)
         self._motor_mode = False
         self._outstanding = False
         self._frames = list(self._zero)
         self.applied[:] = 0.0
         self.events.append("safe stop: zero torque, exit motor mode")
 
-    def _close(self) -> None:
-        if self.bus is not None and self._motor_mode:
+    def _teardown(self) -> None:
+        """Exit motor mode if still in it; quiet."""
+        if self._motor_mode:
             for m in self.motors:
-                self._send(*mit.special(m, "exit"), quiet=True)
+                self.send(*mit.special(m, "exit"), quiet=True)
             self._motor_mode = False
-        if self._own_bus and self.bus is not None:
-            self.bus.shutdown()
-            self.bus = None
 
     # ================================================================ cyclic path
-    def _read(self, out: Measurement) -> None:
-        if self.bus is None:
-            raise DriverError("MitServo.read(): driver is closed, open it first")
+    def _cycle(self, out: Measurement) -> None:
         if self._fresh:                            # the replies to enter motor mode
             self._fresh = False
             self._fill(out)
@@ -206,11 +194,10 @@ class MitServo(Driver):
         if not self._outstanding:
             self._send_commands(self._frames if self.state == "enabled" else self._zero)
         self._outstanding = False
-        self._collect(self._sent_at + self.options.reply_deadline)
-        if all(self._got):
+        if self.collect(self._sent_at + self.options.reply_deadline):
             self._fill(out)
         else:
-            self._count_misses()
+            self.count_misses("reply_missed", self.options.miss_limit)
 
     def _write(self, tau: np.ndarray) -> None:
         for i, m in enumerate(self.motors):
@@ -221,78 +208,49 @@ class MitServo(Driver):
         self._send_commands(self._frames)
 
     def _send_commands(self, frames) -> None:
-        self._drain()
-        self._got = [False] * self.n_joints
+        self.drain()
+        self._expect_replies()
         self._sent_at = time.monotonic()
         for frame in frames:
-            self._send(*frame)
+            self.send(*frame)
         self._outstanding = True
 
-    def _collect(self, deadline: float) -> None:
-        bus = self.bus
-        while not all(self._got):
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                break
-            msg = bus.recv(remaining)
-            if msg is None:
-                break
-            self._dispatch(msg, late=False)
-
-    def _drain(self) -> None:
-        while True:
-            msg = self.bus.recv(0.0)
-            if msg is None:
-                return
-            self._dispatch(msg, late=True)
+    def _expect_replies(self) -> None:
+        got = self._got
+        for i in range(self.n_joints):             # in place: nothing allocated per tick
+            got[i] = False
 
     def _fill(self, out: Measurement) -> None:
         for i in range(self.n_joints):
             out.q[i] = self.sign[i] * (self._p[i] - self.offset[i])
             out.dq[i] = self.sign[i] * self._v[i]
-        self._misses = [0] * self.n_joints
+        self.clean_cycle()
         out.stamp[0] = time.monotonic()
 
-    def _count_misses(self) -> None:
-        for i, m in enumerate(self.motors):
-            if self._got[i]:
-                self._misses[i] = 0
-                continue
-            self._misses[i] += 1
-            self.counters["reply_missed"] += 1
-            if self._misses[i] >= self.options.miss_limit:
-                self._latch_fault(f"reply of motor {m} (joint {i + 1}) missing or late: not in within "
-                                  f"{self.options.reply_deadline * 1e3:g} ms of its command for "
-                                  f"{self._misses[i]} tick(s)")
+    # ================================================================ what completes a cycle
+    def _complete(self) -> bool:
+        return all(self._got)
+
+    def _joint_in(self, i: int) -> bool:
+        return self._got[i]
+
+    def _miss_fault(self, i: int, misses: int) -> str:
+        return (f"reply of motor {self.motors[i]} (joint {i + 1}) missing or late: not in within "
+                f"{self.options.reply_deadline * 1e3:g} ms of its command for {misses} tick(s)")
 
     # ================================================================ received frames
-    def _dispatch(self, msg: can.Message, late: bool) -> None:
-        """One received frame: counted, used, or turned into a latched fault; never raises."""
-        if msg.is_error_frame:
-            self.counters["error_frames"] += 1
-            if msg.arbitration_id & co.CAN_ERR_BUSOFF:
-                self._latch_fault(f"CAN bus-off (error frame, class 0x{msg.arbitration_id:03X})")
-            return
-        can_id = msg.arbitration_id
-        if msg.is_extended_id or msg.is_remote_frame:
-            self.counters["unexpected"] += 1
-            return
-        if can_id != self.options.master_id:
+    def _on_frame(self, can_id: int, data: bytearray, late: bool) -> None:
+        if can_id != self.options.master_id:       # our commands echoed (udp_multicast), or another's
             self.counters["own" if can_id in self._joint_of else "unexpected"] += 1
             return
-        try:
-            motor = mit.reply_motor(can_id, msg.data)
-            i = self._joint_of.get(motor)
-            if i is None:
-                self.counters["unknown_motor"] += 1
-                self._latch_fault(f"reply from unknown motor id {motor} on CAN id 0x{can_id:03X} "
-                                  f"(ours: {self.motors})")
-                return
-            reply = mit.unpack_reply(can_id, msg.data, self.ranges[i])
-        except mit.FrameError as exc:
-            self.counters["malformed"] += 1
-            self.last_malformed = str(exc)
+        motor = mit.reply_motor(can_id, data)
+        i = self._joint_of.get(motor)
+        if i is None:
+            self.counters["unknown_motor"] += 1
+            self._latch_fault(f"reply from unknown motor id {motor} on CAN id 0x{can_id:03X} "
+                              f"(ours: {self.motors})")
             return
+        reply = mit.unpack_reply(can_id, data, self.ranges[i])
         if late or self._got[i]:
             self.counters["reply_late"] += 1
             return
@@ -300,7 +258,3 @@ class MitServo(Driver):
         self._v[i] = reply.v
         self.torque_actual[i] = self.sign[i] * reply.t
         self._got[i] = True
-
-    # ================================================================ sending
-    def _send(self, can_id: int, data: bytes, quiet: bool = False) -> bool:
-        return send(self, can_id, data, quiet)
