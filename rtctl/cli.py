@@ -1,9 +1,21 @@
-"""``rtctl``: run, check and benchmark joint-control runs.
+"""rtctl: run, check, compare, tune and benchmark joint-control runs.
 
-Every error rtctl expects (bad config, bad file, unavailable backend, a
-fault during the run) ends as one line on stderr and a non-zero exit code:
-2 for a bad invocation or config, 1 for a run that stopped on a fault.  A
-run stopped by SIGTERM or SIGINT ramps the torque down (SS1) and exits 0.
+Every error rtctl expects ends as one line on stderr (``rtctl: error: ...``,
+no traceback) and an exit code that tells a supervisor (the systemd unit)
+whether retrying can help:
+
+- 0: the run completed, or stopped on request (SIGTERM or SIGINT ramp the
+  torque down, SS1, then the drives are disabled).
+- 1: a fault was latched during the run (the loop's safe stop; the reason on
+  one line).  Not an exception: the run's summary carries the fault.
+- 2: a bad invocation or config (:class:`ConfigError`, :class:`TrajectoryError`,
+  a missing optional library, :class:`BackendUnavailable`, a bus interface
+  python-can does not know or cannot load, an unreadable file): retrying
+  does not help.
+- 3: the hardware is unavailable at set-up (:class:`DriverError`: the CAN
+  bus cannot be opened, a drive does not answer or cannot be enabled): it
+  may be powered off, so the systemd unit retries with a back-off.
+- 130: interrupted (SIGINT) before the run started.
 """
 from __future__ import annotations
 
@@ -11,9 +23,125 @@ import argparse
 import sys
 import time
 
-from rtctl.model.errors import RtctlError
+from rtctl import __version__
+from rtctl.model.errors import ConfigError, DriverError, RtctlError
 
 _STARTED = time.perf_counter()
+
+EXIT_OK = 0
+EXIT_FAULT = 1
+EXIT_USAGE = 2            # argparse's own code for a bad invocation
+EXIT_HARDWARE = 3
+EXIT_INTERRUPTED = 130    # 128 + SIGINT, as a shell reports it
+
+_EXIT_CODES = """\
+exit codes:
+  0    the run completed, or stopped on request (SIGTERM or SIGINT: torque ramped down)
+  1    a fault latched during a run (the reason on one line)
+  2    bad invocation or config (bad file, key, value; a backend's library missing)
+  3    hardware unavailable: the bus cannot be opened, a drive does not answer at set-up
+  130  interrupted before the run started
+"""
+
+_TOP_EXAMPLES = """\
+examples:
+  rtctl run --duration 5                      # the paper's experiment, the first 5 s
+  rtctl check config/can_udp.yaml             # validate a run file, open nothing
+  rtctl keys loop                             # what a run file's loop section takes
+  rtctl run --help                            # each command's options and examples
+  rtctl --version
+  python -m rtctl --version                   # the same command line without the script
+"""
+
+_RUN_EXAMPLES = """\
+--duration inf (or a run file's loop.duration: .inf) runs until SIGTERM or SIGINT
+(Ctrl-C); either stops the arm under control: the torque ramps down over
+safe_stop.ramp_time (SS1), the drives are disabled, the telemetry is flushed,
+exit code 0.
+
+examples:
+  rtctl run                                   # the paper's experiment: 20 s, simulated arm A
+  rtctl run config/pelican.yaml --duration 5  # arm B, the first 5 s
+  rtctl run --set driver.backend=analytic --set controller=config/controllers/pid.yaml
+  rtctl run --duration 2 --set loop.period=0.001 --set robot.payload=1.0
+  rtctl run --duration 2 --telemetry run.csv --summary-json run.json
+  rtctl run --duration 2 --save-weights dnbs.npz   # keep what DNBS learned ...
+  rtctl run --duration 2 --load-weights dnbs.npz   # ... and start the next run from it
+  rtctl run --realtime --duration inf --set status.socket=/tmp/rtctl.sock
+"""
+
+_CHECK_EXAMPLES = """\
+Builds every part of the run (driver, controller, trajectory, watchdogs) as
+rtctl run would, but opens no bus and compiles nothing.
+
+examples:
+  rtctl check config/default.yaml
+  rtctl check config/default.yaml --set loop.duration=5 --set robot.links.1.mass=4.5
+  rtctl check config/can_udp.yaml
+"""
+
+_COMPARE_EXAMPLES = """\
+examples:
+  rtctl compare --duration 5
+  rtctl compare --duration 5 --set driver.backend=analytic --summary-json compare.json
+  rtctl compare --duration 5 --controller config/controllers/pid.yaml --controller config/controllers/dnbs.yaml
+  rtctl compare --cases config/cases/heldout.yaml --duration 5
+"""
+
+_TUNE_EXAMPLES = """\
+examples:
+  rtctl tune --space config/tuning/pid.yaml --out pid_tuned.yaml --budget 20 --jobs 2
+  rtctl tune --space config/tuning/dnbs.yaml --out dnbs_tuned.yaml --budget 20 --json search.json
+"""
+
+_STATUS_EXAMPLES = """\
+The socket is the run file's status.socket; it exists only while a
+--realtime run is going.
+
+examples:
+  rtctl status --socket /run/rtctl/arm/status.sock    # the systemd instance rtctl@arm
+  rtctl status --socket /tmp/rtctl.sock --json
+"""
+
+_EMULATE_EXAMPLES = """\
+The drives' protocol follows the run file's driver.backend (can_servo: CiA 402
+drives, mit_servo: MIT-protocol motors); their own options (faults to inject,
+rated torques, the arm's start) are the run file's emulator section (rtctl keys
+emulator).
+
+examples:
+  rtctl emulate config/can_udp.yaml &         # the drives, in the background
+  rtctl run config/can_udp.yaml               # the daemon, through the bus
+  kill %1                                     # stop the drives (SIGTERM)
+"""
+
+_KEYS_EXAMPLES = """\
+SECTION is a dotted path: a section (loop, watchdogs, robot.links), every
+backend of a tagged union (driver, controller, trajectory) or one of them
+(driver.can_servo, controller.dnbs), the emulator section of both CAN
+backends (emulator), or one key (loop.period).  A key is printed as a run
+file and --set name it; [i] is a list index (--set robot.links.1.mass=4.5).
+
+examples:
+  rtctl keys                                  # every key of a run file
+  rtctl keys loop
+  rtctl keys driver.can_servo
+  rtctl keys emulator
+  rtctl keys robot.links --json
+"""
+
+_BENCH_EXAMPLES = """\
+examples:
+  rtctl bench --quick
+  rtctl bench --json bench.json
+  rtctl bench --loop --rate 1000 --seconds 10 --priority 80
+"""
+
+
+def _subparser(sub, name: str, help: str, epilog: str) -> argparse.ArgumentParser:
+    """A subcommand whose epilog (its examples) keeps its line breaks."""
+    return sub.add_parser(name, help=help, description=help[0].upper() + help[1:] + ".", epilog=epilog,
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
 def _add_config_args(p: argparse.ArgumentParser, optional: bool) -> None:
@@ -22,28 +150,34 @@ def _add_config_args(p: argparse.ArgumentParser, optional: bool) -> None:
     else:
         p.add_argument("config", help="run file")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, e.g. --set controller.eta=0.5 (repeatable)")
+                   help="override a config key, e.g. --set loop.duration=5 (repeatable; rtctl keys lists them)")
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rtctl", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="rtctl", description=__doc__.splitlines()[0],
+                                     epilog=_TOP_EXAMPLES + "\n" + _EXIT_CODES,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"rtctl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    run = sub.add_parser("run", help="run a config (default: the paper's experiment on the simulated arm)")
+    run = _subparser(sub, "run", "run a config (default: the paper's experiment on the simulated arm)",
+                     _RUN_EXAMPLES)
     _add_config_args(run, optional=True)
-    run.add_argument("--duration", type=float, metavar="S", help="run length in seconds")
+    run.add_argument("--duration", type=float, metavar="S",
+                     help="run length in seconds; inf: until SIGTERM or SIGINT (default: the run file's)")
     run.add_argument("--realtime", action="store_true", help="keep real-time deadlines on the monotonic clock")
     run.add_argument("--telemetry", metavar="PATH.csv", help="write one CSV row per tick")
     run.add_argument("--summary-json", metavar="PATH", help="write the run's figures as JSON")
     run.add_argument("--load-weights", metavar="PATH.npz",
                      help="start the controller from saved weights (warm start; DNBS keeps the learned "
-                          "terms and restarts its integrators unless controller.warm_start is 'all')")
+                          "terms and restarts its integrators unless controller.warm_start is all)")
     run.add_argument("--save-weights", metavar="PATH.npz", help="save the controller's weights at the end of the run")
 
-    check = sub.add_parser("check", help="validate a config without running it")
+    check = _subparser(sub, "check", "validate a config without running it", _CHECK_EXAMPLES)
     _add_config_args(check, optional=False)
 
-    compare = sub.add_parser("compare", help="run every controller on the same plant and trajectory")
+    compare = _subparser(sub, "compare", "run every controller on the same plant and trajectory",
+                         _COMPARE_EXAMPLES)
     _add_config_args(compare, optional=True)
     compare.add_argument("--controller", dest="profiles", action="append", metavar="FILE",
                          help="a controller profile to include (repeatable; default: one per type)")
@@ -52,7 +186,7 @@ def _parser() -> argparse.ArgumentParser:
                          "(e.g. config/cases/heldout.yaml)")
     compare.add_argument("--summary-json", metavar="PATH", help="write every run's figures as JSON")
 
-    tune = sub.add_parser("tune", help="search a controller's parameters on the simulated plant")
+    tune = _subparser(sub, "tune", "search a controller's parameters on the simulated plant", _TUNE_EXAMPLES)
     _add_config_args(tune, optional=True)
     tune.add_argument("--space", required=True, metavar="FILE", help="search space (see config/tuning/)")
     tune.add_argument("--out", required=True, metavar="PATH.yaml", help="where to write the best profile")
@@ -61,15 +195,20 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     tune.add_argument("--json", metavar="PATH", help="write every candidate and its figures as JSON")
 
-    status = sub.add_parser("status", help="show a running daemon's live state")
-    status.add_argument("--socket", required=True, metavar="PATH", help="the daemon's status.socket")
+    status = _subparser(sub, "status", "show a running daemon's live state", _STATUS_EXAMPLES)
+    status.add_argument("--socket", required=True, metavar="PATH", help="the daemon's status socket")
     status.add_argument("--json", action="store_true", help="print the raw JSON snapshot")
 
-    emulate = sub.add_parser("emulate", help="run the CiA 402 drive emulator of a can_servo run file until "
-                                             "SIGTERM/SIGINT")
+    emulate = _subparser(sub, "emulate", "run the emulated drives of a can_servo or mit_servo run file until "
+                                         "SIGTERM or SIGINT", _EMULATE_EXAMPLES)
     _add_config_args(emulate, optional=False)
 
-    bench = sub.add_parser("bench", help="measure controller, plant, tick and run speed")
+    keys = _subparser(sub, "keys", "list every config key with its type, unit, range, default and description",
+                      _KEYS_EXAMPLES)
+    keys.add_argument("section", nargs="?", metavar="SECTION", help="only the keys under this dotted path")
+    keys.add_argument("--json", action="store_true", help="print the keys as a JSON list")
+
+    bench = _subparser(sub, "bench", "measure controller, plant, tick and run speed", _BENCH_EXAMPLES)
     bench.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
     bench.add_argument("--loop", action="store_true", help="run the real-time loop beside cyclictest instead")
@@ -100,10 +239,10 @@ def cmd_run(args) -> int:
     if summary["faults"]:
         f = summary["faults"][0]
         print(f"rtctl: stopped on fault: {f['reason']} at tick {f['tick']}: {f['detail']}", file=sys.stderr)
-        return 1
+        return EXIT_FAULT
     if summary["stop"]:
         print(f"rtctl: stopped on request at tick {summary['stop']['tick']} (controlled stop)", file=sys.stderr)
-    return 0
+    return EXIT_OK
 
 
 def cmd_check(args) -> int:
@@ -113,7 +252,7 @@ def cmd_check(args) -> int:
     print(f"{path}: ok ({cfg.robot.name}, {parts.cfg.robot.n_joints} joints, {cfg.driver.name} backend, "
           f"{cfg.controller.name} controller, {cfg.trajectory.name} trajectory, "
           f"{'until stopped' if parts.n_ticks is None else f'{parts.n_ticks} ticks'} at {cfg.loop.period * 1e3:g} ms)")
-    return 0
+    return EXIT_OK
 
 
 def cmd_compare(args) -> int:
@@ -129,12 +268,12 @@ def cmd_compare(args) -> int:
         print(format_cases(results))
         if args.summary_json:
             write_json(args.summary_json, {"cases": results})
-        return 0
+        return EXIT_OK
     rows = compare(path, args.overrides, profiles, args.duration)
     print(format_comparison(rows))
     if args.summary_json:
         write_json(args.summary_json, {"runs": rows})
-    return 0
+    return EXIT_OK
 
 
 def cmd_tune(args) -> int:
@@ -153,7 +292,7 @@ def cmd_tune(args) -> int:
     print(f"wrote {args.out}")
     if args.json:
         write_json(args.json, result)
-    return 0
+    return EXIT_OK
 
 
 def cmd_status(args) -> int:
@@ -162,7 +301,7 @@ def cmd_status(args) -> int:
     from rtctl.runtime.status import format_status, query
     snapshot = query(args.socket)
     print(json.dumps(snapshot, indent=2) if args.json else format_status(snapshot))
-    return 0
+    return EXIT_OK
 
 
 def cmd_emulate(args) -> int:
@@ -171,27 +310,49 @@ def cmd_emulate(args) -> int:
                                                                     flush=True))
 
 
+def cmd_keys(args) -> int:
+    import os
+
+    from rtctl.tools.keys import main as keys
+    try:
+        print(keys(args.section, args.json), flush=True)
+    except BrokenPipeError:
+        # the reader has read enough (rtctl keys | head): not an error; stdout to /dev/null so
+        # that the interpreter's own flush at exit does not fail as well
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return EXIT_OK
+
+
 def cmd_bench(args) -> int:
     from rtctl.tools import bench
     return bench.main(args)
 
 
+COMMANDS = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "tune": cmd_tune, "status": cmd_status,
+            "emulate": cmd_emulate, "keys": cmd_keys, "bench": cmd_bench}
+
+
+def exit_code(error: RtctlError) -> int:
+    """3 for hardware that is unavailable at set-up, 2 for everything else a user can get wrong
+    (a ConfigError first: a bus python-can refuses is both, and no retry mends it)."""
+    if isinstance(error, DriverError) and not isinstance(error, ConfigError):
+        return EXIT_HARDWARE
+    return EXIT_USAGE
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        commands = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "tune": cmd_tune,
-                    "status": cmd_status, "bench": cmd_bench,
-                    "emulate": cmd_emulate}
-        return commands[args.command](args)
+        return COMMANDS[args.command](args)
     except RtctlError as exc:
         print(f"rtctl: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
+        return exit_code(exc)
+    except OSError as exc:          # a file the command was given cannot be read or written
         print(f"rtctl: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
+        return EXIT_USAGE
+    except KeyboardInterrupt:       # SIGINT before the loop took it over as a stop request
         print("rtctl: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ from pathlib import Path
 _REPO = Path(__file__).resolve().parents[1]
 sys.path[:] = [p for p in sys.path if Path(p or os.getcwd()).resolve() != _REPO]
 
-import can  # noqa: E402
 import pytest  # noqa: E402
 from can.interfaces.udp_multicast import UdpMulticastBus  # noqa: E402
 

@@ -11,7 +11,6 @@ import itertools
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import can
 import numpy as np
 import pytest
 from hypothesis import given, settings
+from hypothesis import example
 from hypothesis import strategies as st
 
 from rtctl.drivers.can.cia402 import codec as co
@@ -356,7 +356,46 @@ def test_a_late_tpdo_is_counted_and_not_taken(idle_driver):
 @settings(max_examples=300, deadline=None)
 @given(can_id=st.integers(0, 0x7FF), data=st.binary(max_size=8), late=st.booleans(),
        error=st.booleans(), remote=st.booleans())
+# frames random ids seldom hit: each drive's TPDOs (in time, late, short), heartbeats, EMCYs, error frames
+@example(can_id=0x181, data=co.tpdo1(1, 0x0237, -12345)[1], late=False, error=False, remote=False)
+@example(can_id=0x282, data=co.tpdo2(2, -4000, -250)[1], late=False, error=False, remote=False)
+@example(can_id=0x182, data=co.tpdo1(2, 0x0218, 7)[1], late=True, error=False, remote=False)
+@example(can_id=0x281, data=bytes(5), late=False, error=False, remote=False)
+@example(can_id=0x181, data=bytes(6), late=False, error=False, remote=True)
+@example(can_id=0x701, data=bytes((co.OPERATIONAL,)), late=False, error=False, remote=False)
+@example(can_id=0x702, data=bytes((0x33,)), late=False, error=False, remote=False)
+@example(can_id=0x081, data=co.emcy(1, co.EMCY_OVERCURRENT)[1], late=False, error=False, remote=False)
+@example(can_id=0x082, data=co.emcy(2, co.EMCY_NO_ERROR)[1], late=True, error=False, remote=False)
+@example(can_id=0x085, data=co.emcy(5, co.EMCY_GENERIC)[1], late=False, error=False, remote=False)
+@example(can_id=co.CAN_ERR_BUSOFF, data=bytes(8), late=False, error=True, remote=False)
+@example(can_id=0x004, data=bytes(8), late=False, error=True, remote=False)
 def test_any_frame_is_counted_used_or_a_fault_never_a_crash(idle_driver, can_id, data, late, error, remote):
     msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_error_frame=error,
                       is_remote_frame=remote and not error)
+    d = idle_driver
+    d._got, d._fault, d._bus_errors = 0, None, 0    # the fixture serves every example: start each one clean
+    counted_before, statusword, torque = d.counters.copy(), d.statusword.copy(), d.torque_actual.copy()
     idle_driver._dispatch(msg, late=late)
+    counted = d.counters - counted_before
+    fn, node = co.function_of(can_id)
+    joint = d.nodes.index(node) if node in d.nodes and not (error or remote) else None
+    taken = joint is not None and fn in ("tpdo1", "tpdo2") and len(data) == 6 and not late
+    heartbeat = joint is not None and fn == "heartbeat" and len(data) == 1 and data[0] & 0x7F in co.NMT_STATE_NAMES
+    # counted in exactly one counter, once; or used: a TPDO in time, a drive's heartbeat (its time noted)
+    assert sum(counted.values()) == (0 if taken or heartbeat else 1), (msg, counted)
+    assert (d._got != 0) == taken, (msg, d._got)
+    if taken and fn == "tpdo1":
+        assert d._got == 1 << 2 * joint and d.statusword[joint] == int.from_bytes(data[:2], "little")
+        np.testing.assert_array_equal(d.torque_actual, torque)
+    elif taken:
+        assert d._got == 1 << 2 * joint + 1 and d.statusword.tolist() == statusword.tolist()
+        permille = int.from_bytes(data[4:6], "little", signed=True)
+        assert d.torque_actual[joint] == pytest.approx(d.scales[joint].sign * permille * d.rated[joint] / 1000.0)
+    else:                                            # nothing else touches what the drives reported
+        assert d.statusword.tolist() == statusword.tolist()
+        np.testing.assert_array_equal(d.torque_actual, torque)
+    # a fault: a bus-off error frame, or an EMCY with an error code from a drive of ours; nothing else
+    emcy_error = joint is not None and fn == "emcy" and len(data) == 8 and int.from_bytes(data[:2], "little") != 0
+    bus_off = error and bool(can_id & co.CAN_ERR_BUSOFF)
+    one_error_faults = error and d.options.bus_error_limit <= 1
+    assert (d.fault is not None) == (emcy_error or bus_off or one_error_faults), (msg, d.fault)

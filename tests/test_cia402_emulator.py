@@ -3,17 +3,18 @@ from __future__ import annotations
 
 import itertools
 import time
+from collections import Counter
 from pathlib import Path
 
 import can
 import pytest
 from hypothesis import HealthCheck, given, settings
+from hypothesis import example
 from hypothesis import strategies as st
 
 from rtctl.drivers.can.cia402 import codec as co
 from rtctl.emulators.cia402 import FAULT_KINDS, inject_over_can
 from rtctl.tools.emulate import build_emulator
-from rtctl.runtime.config import load_run
 
 REPO = Path(__file__).resolve().parents[1]
 CAN_VIRTUAL = REPO / "config" / "can_virtual.yaml"
@@ -55,7 +56,6 @@ def rig():
     """An emulator of arm A's two drives (nodes 1, 2) on a virtual bus of its own, and a client."""
     channel = f"emu_test_{next(_channels)}_{time.monotonic_ns()}"
     sets = [f"driver.bus.channel={channel}"]
-    cfg = load_run(CAN_VIRTUAL, sets)
     emulator = build_emulator(CAN_VIRTUAL, sets).start()
     client = Client(channel)
     yield emulator, client
@@ -237,7 +237,6 @@ def test_bus_off_sends_an_error_frame_then_silence(rig):
 def test_a_scheduled_fault_happens_at_its_time(tmp_path):
     channel = f"emu_sched_{time.monotonic_ns()}"
     sets = [f"driver.bus.channel={channel}", "emulator.faults=[{kind: emcy, at: 0.01}]"]
-    cfg = load_run(CAN_VIRTUAL, sets)
     with build_emulator(CAN_VIRTUAL, sets) as emulator:
         client = Client(channel)
         map_and_start(client)
@@ -260,8 +259,63 @@ def test_fault_kinds_are_the_documented_ones():
 # ------------------------------------------------------------------ never a crash
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(can_id=st.integers(0, 0x7FF), data=st.binary(max_size=8), extended=st.booleans())
+# frames random ids seldom hit: SDO requests good and bad, NMT, SYNC, RPDOs, a frame for no drive
+@example(can_id=0x601, data=co.sdo_upload(1, co.STATUSWORD, 0)[1], extended=False)
+@example(can_id=0x602, data=co.sdo_download(2, co.RATED_TORQUE, 0, 1, 4)[1], extended=False)
+@example(can_id=0x601, data=co.sdo_download(1, 0x5FFF, 3, 1, 1)[1], extended=False)
+@example(can_id=0x601, data=co.sdo_download(1, co.MAX_TORQUE, 0, 500, 4)[1], extended=False)
+@example(can_id=0x602, data=bytes((0x21, 0x41, 0x60, 0x00, 0, 0, 0, 0)), extended=False)
+@example(can_id=0x601, data=bytes((0x40, 0x41, 0x60, 0x00, 0x00)), extended=False)
+@example(can_id=0x602, data=bytes((0x40, 0x41)), extended=False)
+@example(can_id=0x601, data=co.sdo_upload(1, co.STATUSWORD, 0)[1], extended=True)
+@example(can_id=0x000, data=co.nmt(co.NMT_START, 1)[1], extended=False)
+@example(can_id=0x080, data=b"", extended=False)
+@example(can_id=0x201, data=bytes(3), extended=False)
+@example(can_id=0x201, data=co.rpdo1(1, co.CW_SHUTDOWN, 0)[1], extended=False)
+@example(can_id=0x000, data=co.nmt(co.NMT_STOP, 2)[1], extended=False)
+@example(can_id=0x602, data=co.sdo_upload(2, co.STATUSWORD, 0)[1], extended=False)
+@example(can_id=0x185, data=bytes(6), extended=False)
+@example(can_id=0x005, data=bytes(2), extended=False)
 def test_any_frame_is_handled_or_counted_never_raised(rig, can_id, data, extended):
     emulator, _ = rig
     msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=extended and can_id > 0)
+    client = rig[1]
+    while client.bus.recv(0) is not None:          # what earlier examples made the drives send
+        pass
+    fn, node = co.function_of(can_id)
+    drive = emulator.by_node.get(node)
+    masters = {d.master_node() for d in emulator.drives}
+    asks_sdo = (not msg.is_extended_id and fn == "sdo_rx" and drive is not None and drive.nmt != co.STOPPED
+                and node not in emulator._silent)
+    kinds = ("ignored", "malformed", "sync", "bad_rpdo", "own", "unknown")
+    before = Counter({k: emulator.counters[k] for k in kinds})
     with emulator._lock:
         emulator.handle(msg, time.monotonic())
+    counted = Counter({k: emulator.counters[k] for k in kinds}) - before
+    # a frame is counted once at most, and a frame nobody can use is counted
+    assert sum(counted.values()) <= 1, (msg, counted)
+    if msg.is_extended_id:
+        assert counted == {"ignored": 1}, (msg, counted)
+    elif fn == "sync":
+        assert counted == {"sync": 1}, (msg, counted)
+    elif fn == "unknown" or (drive is None and fn != "nmt" and not (fn == "heartbeat" and node in masters)):
+        assert counted == {"unknown": 1}, (msg, counted)
+    # an SDO request to a drive that is not NMT-stopped gets exactly one reply or abort, for its object
+    sdo_replies = []
+    while (frame := client.bus.recv(0)) is not None:
+        if co.SDO_TX_BASE < frame.arbitration_id <= co.SDO_TX_BASE + 0x7F:
+            sdo_replies.append(frame)
+    if asks_sdo:
+        assert [f.arbitration_id for f in sdo_replies] == [co.SDO_TX_BASE + node], (msg, sdo_replies)
+        reply = co.parse_sdo_reply(sdo_replies[0].arbitration_id, bytes(sdo_replies[0].data))
+        mux = (int.from_bytes(data[1:3], "little"), data[3]) if len(data) >= 4 else (0, 0)
+        assert (reply.index, reply.subindex) == mux, (msg, reply)
+        if len(data) != 8:
+            assert reply.kind == "abort" and reply.abort_code == co.ABORT_COMMAND, (msg, reply)
+    else:
+        assert sdo_replies == [], (msg, sdo_replies)
+    # every drive is in a CiA 402 state and an NMT state, and puts no torque out unless Operation enabled
+    for d in emulator.drives:
+        assert d.state in co.STATUSWORD_OF and d.nmt in (co.PRE_OPERATIONAL, co.OPERATIONAL, co.STOPPED)
+        assert d.torque_permille == 0 or d.state == co.OPERATION_ENABLED, (d.node, d.state, d.torque_permille)
+        assert d.joint_torque() == 0.0 or (d.state == co.OPERATION_ENABLED and d.nmt == co.OPERATIONAL)

@@ -4,9 +4,12 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shlex
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -206,3 +209,302 @@ def test_an_unusable_status_socket_is_one_line_and_exit_2(tmp_path):
                                 "--set", f"telemetry.path={tmp_path}/t.csv"),
                           "status socket")
     assert (tmp_path / "t.csv").read_text().startswith("t,")      # the telemetry file was closed cleanly
+
+
+# ====================================================================== version, python -m rtctl
+def assert_one_line_hardware_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
+    """As assert_one_line_error, for exit code 3: the hardware is unavailable at set-up."""
+    assert result.returncode == 3, result.stderr
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("rtctl: error: ")
+    for fragment in fragments:
+        assert fragment in lines[0]
+
+
+def python_m_rtctl(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``python -m rtctl ARGS`` with this Python, outside the checkout (whose rtctl/ lacks rtctl.drivers)."""
+    return subprocess.run([sys.executable, "-m", "rtctl", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_version_prints_the_package_version():
+    from rtctl import __version__
+    result = rtctl("--version")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == f"rtctl {__version__}\n"
+
+
+def test_python_m_rtctl_prints_the_same_version(tmp_path):
+    result = python_m_rtctl("--version", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == rtctl("--version").stdout
+
+
+def test_python_m_rtctl_runs_a_command(tmp_path):
+    result = python_m_rtctl("check", str(CONFIG / "default.yaml"), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "ok" in result.stdout
+
+
+# ====================================================================== help texts and their examples
+COMMANDS = ("run", "check", "compare", "tune", "status", "emulate", "keys", "bench")
+# What the examples' long runs are cut to here; the rest of each command line is run as printed.
+SHORT = {"--duration": "0.2", "--budget": "1", "--jobs": "1", "--seconds": "1"}
+
+
+def help_text(*command: str) -> str:
+    result = rtctl(*command, "--help")
+    assert result.returncode == 0, result.stderr
+    return result.stdout
+
+
+def help_examples(*command: str) -> list[list[str]]:
+    """The rtctl command lines of the "examples:" block of ``rtctl COMMAND --help``, comments dropped."""
+    block = help_text(*command).split("\nexamples:\n", 1)[1]
+    examples = []
+    for line in block.splitlines():
+        if not line.startswith("  "):
+            break
+        argv = shlex.split(line, comments=True)
+        if argv and argv[0] in ("rtctl", "python"):
+            examples.append(argv)
+    assert examples, f"rtctl {' '.join(command)} --help has no examples"
+    return examples
+
+
+def runs_until_stopped(argv: list[str]) -> bool:
+    return "--duration" in argv and argv[argv.index("--duration") + 1] == "inf"
+
+
+def shortened(argv: list[str]) -> list[str]:
+    """The example's command line with its long runs cut short (SHORT), as this Python runs it."""
+    out = [SHORT.get(argv[i - 1], arg) if i else arg for i, arg in enumerate(argv)]
+    if out[1] in ("run", "compare") and "--duration" not in out:
+        out += ["--duration", SHORT["--duration"]]
+    if out[0] == "python":
+        return [sys.executable, *out[1:]]
+    return [*RTCTL, *out[1:]]
+
+
+def example_dir(tmp_path: Path) -> Path:
+    """A working directory like the checkout's (its config/), where the examples' outputs land."""
+    (tmp_path / "config").symlink_to(CONFIG, target_is_directory=True)
+    return tmp_path
+
+
+def run_examples(examples: list[list[str]], cwd: Path) -> None:
+    for argv in examples:
+        done = subprocess.run(shortened(argv), cwd=cwd, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, f"{' '.join(argv)}: {done.stderr}"
+
+
+@pytest.mark.parametrize("command", ("",) + COMMANDS)
+def test_help_text_has_no_markup(command):
+    text = help_text(*filter(None, [command]))
+    assert "`" not in text and "::" not in text, text
+
+
+@pytest.mark.parametrize("command", ("",) + COMMANDS)
+def test_help_text_has_examples(command):
+    assert help_examples(*filter(None, [command]))
+
+
+def test_top_level_help_lists_every_exit_code():
+    block = help_text().split("\nexit codes:\n", 1)[1]
+    codes = {line.split()[0]: line for line in block.splitlines() if line.strip()}
+    assert set(codes) == {"0", "1", "2", "3", "130"}
+    assert "stopped on request" in codes["0"] and "fault" in codes["1"] and "config" in codes["2"]
+    assert "hardware unavailable" in codes["3"] and "does not answer" in codes["3"]
+    assert "interrupted before the run started" in codes["130"]
+
+
+def test_run_help_says_duration_inf_runs_until_sigterm_or_sigint():
+    text = " ".join(help_text("run").split())
+    assert "--duration inf" in text and "until SIGTERM or SIGINT" in text
+
+
+@pytest.mark.parametrize("command", ("", "check", "compare", "tune", "keys", "bench"))
+def test_help_examples_work(command, tmp_path):
+    run_examples(help_examples(*filter(None, [command])), example_dir(tmp_path))
+
+
+def test_run_help_examples_work(tmp_path):
+    examples = help_examples("run")
+    assert [runs_until_stopped(a) for a in examples].count(True) == 1      # the next test runs that one
+    run_examples([a for a in examples if not runs_until_stopped(a)], example_dir(tmp_path))
+    assert (tmp_path / "run.csv").is_file() and (tmp_path / "dnbs.npz").is_file()
+
+
+def with_socket(argv: list[str], socket_path: Path) -> list[str]:
+    """The example with its status socket (``--socket PATH`` or ``--set status.socket=PATH``) moved to ours."""
+    out = list(argv)
+    for i, arg in enumerate(out):
+        if arg.startswith("status.socket="):
+            out[i] = f"status.socket={socket_path}"
+        elif i and out[i - 1] == "--socket":
+            out[i] = str(socket_path)
+    return out
+
+
+def wait_until_ticking(socket_path: Path, proc: subprocess.Popen, timeout: float = 120.0) -> None:
+    from rtctl.model.errors import RtctlError
+    from rtctl.runtime.status import query
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[1]
+        try:
+            if query(str(socket_path))["ticks"] > 0:
+                return
+        except RtctlError:
+            pass                                           # not listening yet
+        time.sleep(0.2)
+    raise AssertionError(f"no status on {socket_path} within {timeout} s")
+
+
+def test_run_until_stopped_example_answers_the_status_examples_and_stops_on_sigterm(tmp_path):
+    [forever] = [a for a in help_examples("run") if runs_until_stopped(a)]
+    socket_path = tmp_path / "s.sock"
+    # as printed, with the overrun watchdogs relaxed: a shared test machine keeps no 400 Hz deadlines
+    argv = [*RTCTL, *with_socket(forever, socket_path)[1:], "--set", "watchdogs.max_consecutive_overruns=100000",
+            "--set", "watchdogs.overrun_threshold=100000"]
+    proc = subprocess.Popen(argv, cwd=example_dir(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        wait_until_ticking(socket_path, proc)
+        for example in help_examples("status"):
+            status = subprocess.run(shortened(with_socket(example, socket_path)), capture_output=True, text=True,
+                                    timeout=60)
+            assert status.returncode == 0, f"{' '.join(example)}: {status.stderr}"
+            assert "running" in status.stdout
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "stopped on request" in err
+
+
+def test_emulate_examples_run_the_drives_and_the_daemon_through_the_bus(tmp_path):
+    from rtctl.runtime.config import load_run
+    from support import check_local_channel
+    examples = help_examples("emulate")
+    [drives] = [a for a in examples if a[-1] == "&"]
+    [daemon] = [a for a in examples if a[-1] != "&"]
+    check_local_channel(load_run(REPO / drives[2]).driver.params.bus["channel"])
+    on_our_port = ["--set", f"driver.bus.port={50000 + os.getpid() % 10000}"]   # no other test's frames
+    cwd = example_dir(tmp_path)
+    proc = subprocess.Popen([*RTCTL, *drives[1:-1], *on_our_port], cwd=cwd, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        assert "emulating" in line, line + proc.stderr.read()
+        run = subprocess.run(shortened([*daemon, *on_our_port]), cwd=cwd, capture_output=True, text=True,
+                             timeout=300)
+    finally:
+        proc.send_signal(signal.SIGTERM)                  # kill %1
+        _, err = proc.communicate(timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert proc.returncode == 0, err
+
+
+# ====================================================================== exit code 3: hardware unavailable
+def test_a_can_bus_that_cannot_be_opened_is_one_line_and_exit_3():
+    assert_one_line_hardware_error(rtctl("run", "config/can_virtual.yaml", "--duration", "0.1",
+                                         "--set", "driver.bus.interface=socketcan",
+                                         "--set", "driver.bus.channel=rtctl_absent0"),
+                                   "cannot open the CAN bus", "rtctl_absent0")
+
+
+def test_cia402_drives_that_do_not_answer_are_one_line_and_exit_3():
+    # nobody else is on this process's virtual bus
+    assert_one_line_hardware_error(rtctl("run", "config/can_virtual.yaml", "--duration", "0.1",
+                                         "--set", "driver.boot_timeout=0.2"),
+                                   "node 1 does not answer")
+
+
+def test_mit_motors_that_do_not_answer_are_one_line_and_exit_3():
+    assert_one_line_hardware_error(rtctl("run", "config/mit_virtual.yaml", "--duration", "0.1",
+                                         "--set", "driver.open_timeout=0.2"),
+                                   "do not answer enter motor mode")
+
+
+def test_an_interface_python_can_does_not_know_is_one_line_and_exit_2():
+    assert_one_line_error(rtctl("run", "config/can_virtual.yaml", "--duration", "0.1",
+                                "--set", "driver.bus.interface=no_such_interface"),
+                          "cannot open the CAN bus", "no_such_interface")
+
+
+def without_library(library: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """rtctl ARGS in a Python where ``library`` cannot be imported (sys.modules[name] = None is
+    Python's own import block: the import fails as for a library that is not installed)."""
+    code = f"import sys; sys.modules[{library!r}] = None; from rtctl.cli import main; sys.exit(main(sys.argv[1:]))"
+    return subprocess.run([sys.executable, "-c", code, *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_a_backend_whose_library_is_missing_is_one_line_and_exit_2(tmp_path):
+    assert_one_line_error(without_library("canopen", "run", str(CONFIG / "can_virtual.yaml"), cwd=tmp_path),
+                          "driver.backend", "'can_servo' is unavailable", "canopen")
+
+
+def test_a_bus_whose_library_is_missing_is_one_line_and_exit_2(tmp_path):
+    """python-can's udp_multicast needs msgpack (the udp extra)."""
+    assert_one_line_error(without_library("msgpack", "run", str(CONFIG / "can_udp.yaml"), cwd=tmp_path),
+                          "cannot open the CAN bus", "msgpack")
+
+
+# ====================================================================== rtctl keys
+def key_line(output: str, key: str) -> str:
+    [line] = [line for line in output.splitlines() if line.split()[:1] == [key]]
+    return " ".join(line.split())
+
+
+def test_keys_prints_type_unit_range_default_and_description_of_every_run_file_key():
+    result = rtctl("keys")
+    assert result.returncode == 0, result.stderr
+    assert key_line(result.stdout, "loop.period") == "loop.period float s > 0, <= 1 default 0.0025 control period T"
+    assert key_line(result.stdout, "robot.links[i].mass") == "robot.links[i].mass float kg > 0 required link mass"
+    for key in ("driver.backend", "driver.nodes", "driver.motors", "controller.kp", "trajectory.file",
+                "watchdogs.stale_ticks", "status.socket", "name", "emulator.faults"):
+        assert any(line.split()[:1] == [key] for line in result.stdout.splitlines()), key
+
+
+def test_keys_of_a_section_lists_only_that_section():
+    result = rtctl("keys", "loop")
+    assert result.returncode == 0, result.stderr
+    assert [line.split()[0] for line in result.stdout.splitlines()[1:]] == ["loop.period", "loop.duration",
+                                                                            "loop.clock"]
+
+
+def test_keys_of_driver_lists_every_backend_under_its_name():
+    from rtctl.drivers import BACKENDS
+    out = rtctl("keys", "driver").stdout
+    for backend in BACKENDS:
+        assert f"driver (backend: {backend})" in out
+
+
+def test_keys_of_one_backend_lists_only_its_options():
+    out = rtctl("keys", "driver.can_servo").stdout
+    assert "driver.nodes" in out and "driver.boot_timeout" in out and "default 5.0" in out
+    assert "driver.motors" not in out and "driver.substeps" not in out
+
+
+def test_keys_of_emulator_lists_the_emulator_section_of_both_can_backends():
+    out = rtctl("keys", "emulator").stdout
+    assert "emulator (driver.backend: can_servo)" in out and "emulator (driver.backend: mit_servo)" in out
+    assert "emulator.faults[i].kind" in out and "one of drop_tpdo" in out and "one of stop_replying" in out
+    assert "loop.period" not in out
+
+
+def test_keys_json_gives_each_key_with_its_unit_bounds_and_default():
+    result = rtctl("keys", "loop", "--json")
+    assert result.returncode == 0, result.stderr
+    keys = {k["key"]: k for k in json.loads(result.stdout)}
+    assert list(keys) == ["loop.period", "loop.duration", "loop.clock"]
+    assert keys["loop.period"]["unit"] == "s" and keys["loop.period"]["bounds"] == {"gt": 0, "le": 1.0}
+    assert keys["loop.duration"]["default"] == "20.0" and keys["loop.duration"]["required"] is False
+
+
+def test_keys_of_an_unknown_section_is_one_line_and_exit_2():
+    assert_one_line_error(rtctl("keys", "no_such_section"), "'no_such_section'", "loop", "driver.can_servo",
+                          "emulator")

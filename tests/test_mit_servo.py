@@ -317,7 +317,6 @@ def test_the_emulator_counts_malformed_commands_and_ignores_motors_not_in_motor_
 def test_rtctl_emulate_serves_a_mit_run_file_over_udp_multicast():
     import signal
     import subprocess
-    import sys
     port = 53000 + (os.getpid() * 7 + next(_unique)) % 9000
     bus = ["driver.bus.interface=udp_multicast", "driver.bus.channel=ff01::7279:6374:6d", f"driver.bus.port={port}"]
     sets = [arg for o in bus for arg in ("--set", o)]

@@ -1,6 +1,6 @@
 """What a simulated plant's encoders and drives report, and its lifecycle.
 
-The emulation lives in drivers/simulated.py and is the same for every
+The emulation lives in drivers/sim/driver.py and is the same for every
 physics backend, so most tests use the fast analytic plant; behaviours that
 depend on the physics (friction, torque off, N links) run on both.
 """

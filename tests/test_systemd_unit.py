@@ -115,3 +115,49 @@ def test_system_call_filter_allows_sched_setscheduler_sched_setaffinity_and_mloc
         (denied if line.startswith("~") else allowed).update(*(_expand(n) for n in names))
     needed = {"sched_setscheduler", "sched_setaffinity", "mlockall", "clock_nanosleep", "mprotect"}
     assert needed <= allowed - denied
+
+
+def _seconds(span: str) -> float:
+    """A systemd time span of one unit (``20s``, ``5min``, ``300``: seconds) in seconds."""
+    match = re.fullmatch(r"(\d+(?:\.\d+)?)\s*(ms|s|sec|min|m|h)?", span.strip())
+    assert match, f"time span {span!r} is not of one unit"
+    scale = {"ms": 1e-3, None: 1.0, "s": 1.0, "sec": 1.0, "min": 60.0, "m": 60.0, "h": 3600.0}[match.group(2)]
+    return float(match.group(1)) * scale
+
+
+def _restart_policy() -> tuple[float, float, int]:
+    """(RestartSec, StartLimitIntervalSec, StartLimitBurst) of the unit, in seconds and starts."""
+    unit, service = _settings("Unit"), _settings("Service")
+    return (_seconds(service["RestartSec"][0]), _seconds(unit["StartLimitIntervalSec"][0]),
+            int(unit["StartLimitBurst"][0]))
+
+
+def test_restarts_on_exit_3_hardware_unavailable_and_never_on_1_or_2():
+    service = _settings("Service")
+    assert service["Restart"] == ["on-failure"]                  # restarts on every non-zero exit ...
+    prevented = service["RestartPreventExitStatus"][0].split()
+    assert {"1", "2"} <= set(prevented)                          # ... but a latched fault or a bad config
+    assert "3" not in prevented
+
+
+def test_backs_off_at_least_10_s_between_starts():
+    restart, _, _ = _restart_policy()
+    assert restart >= 10
+
+
+def test_a_drive_off_for_a_minute_does_not_exhaust_the_start_limit():
+    # worst case: a start that finds no drive fails at once, so starts come every RestartSec;
+    # the last start the limit allows must still come a minute or more after the first
+    restart, _, burst = _restart_policy()
+    assert (burst - 1) * restart >= 60
+
+
+def test_a_crash_loop_still_ends_in_the_start_limit():
+    # back-to-back failed starts exceed the burst within the interval, so the unit does give up
+    restart, interval, burst = _restart_policy()
+    assert burst * restart < interval
+
+
+def test_uses_no_restart_setting_newer_than_systemd_252():
+    """RestartSteps= and RestartMaxDelaySec= came with systemd 254; 252 (Debian 12) logs them as unknown."""
+    assert not {"RestartSteps", "RestartMaxDelaySec"} & set(_settings("Service"))

@@ -38,17 +38,23 @@ import can
 
 from rtctl.drivers.base import Driver, Measurement
 from rtctl.drivers.can.frames import CAN_ERR_BUSOFF, FrameError
-from rtctl.model.errors import DriverError
+from rtctl.model.errors import BusConfigError, DriverError
 from rtctl.model.robot import Robot
 
-_OPEN_ERRORS = (can.CanError, OSError, ValueError, TypeError, ImportError, NotImplementedError)
+# python-can's answers to arguments that no retry mends: an interface it does not know or whose
+# library is missing (CanInterfaceNotImplementedError is a CanError too: checked first), bad arguments
+_CONFIG_ERRORS = (NotImplementedError, ImportError, ValueError, TypeError)
 
 
 def open_bus(kwargs: dict, backend: str) -> can.BusABC:
-    """``can.Bus(**kwargs)``, the config's arguments unchanged; a failure is a DriverError naming them."""
+    """``can.Bus(**kwargs)``, the config's arguments unchanged.  Arguments python-can refuses are a
+    BusConfigError, a bus that is in the config but not on the machine (no such device, down,
+    refused) a DriverError; both name the arguments."""
     try:
         return can.Bus(**dict(kwargs))
-    except _OPEN_ERRORS as exc:
+    except _CONFIG_ERRORS as exc:
+        raise BusConfigError(f"{backend}: cannot open the CAN bus {dict(kwargs)}: {exc}") from exc
+    except (can.CanError, OSError) as exc:
         raise DriverError(f"{backend}: cannot open the CAN bus {dict(kwargs)}: {exc}") from exc
 
 

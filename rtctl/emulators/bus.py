@@ -19,6 +19,7 @@ from collections import Counter
 import can
 import numpy as np
 
+from rtctl.drivers.can.bus import open_bus
 from rtctl.drivers.sim.driver import initial_vector
 from rtctl.drivers.sim.pymunk_arm import PymunkArm, PymunkPlantOptions
 from rtctl.model.robot import Robot
@@ -35,7 +36,7 @@ class BusEmulator:
         self.arm = PymunkArm(robot, period, PymunkPlantOptions(substeps=substeps))
         self.q0 = initial_vector(initial_q, robot.n_joints, "emulator.initial_q")
         self.restart_arm()
-        self.bus = bus if bus is not None else can.Bus(**dict(bus_options))
+        self.bus = bus if bus is not None else open_bus(bus_options, "emulate")
         self._own_bus = bus is None
         self.counters: Counter = Counter()
         self.steps = 0                                # plant periods simulated

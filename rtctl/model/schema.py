@@ -68,7 +68,7 @@ def format_path(path: Path) -> str:
 
 def build(tp: Any, value: Any, path: Path, where: Callable[[Path], str]) -> Any:
     """Validate ``value`` against type ``tp`` and build it.  ``where(path)``
-    returns a location prefix such as ``"config/run.yaml:12: "``."""
+    returns a location prefix such as ``"config/default.yaml:12: "``."""
     return _Builder(where).build(tp, value, path, {})
 
 
@@ -188,7 +188,8 @@ def _float_hint(value: Any) -> str:
             number = float(value)
         except ValueError:
             return ""
-        return f" (YAML reads {value} as text: write {number:.1e})"
+        spelled = f"{number:.1e}" if math.isfinite(number) else ("-.inf" if number < 0 else ".inf")
+        return f" (YAML reads {value} as text: write {spelled})"
     return ""
 
 
