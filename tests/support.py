@@ -12,6 +12,7 @@ import dataclasses
 import ipaddress
 import socket
 import sys
+import time
 from pathlib import Path
 
 from rtctl.model.robot import Robot
@@ -43,6 +44,16 @@ def without_friction(robot: Robot) -> Robot:
     """The same robot with viscous and Coulomb friction set to zero."""
     links = tuple(dataclasses.replace(lk, viscous=0.0, coulomb=0.0) for lk in robot.links)
     return dataclasses.replace(robot, links=links)
+
+
+def wait_for(condition, timeout: float = 5.0, poll: float = 0.005) -> bool:
+    """True once ``condition()`` is, False if ``timeout`` seconds pass first (generous: a shared VM stalls)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(poll)
+    return True
 
 
 def in_private_network_namespace() -> bool:

@@ -29,7 +29,7 @@ from rtctl.tools.emulate import build_emulator
 from rtctl.runtime import runner
 from rtctl.runtime.config import load_run
 from rtctl.model.errors import ConfigError, DriverError
-from support import RTCTL
+from support import RTCTL, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 CAN_VIRTUAL = REPO / "config" / "can_virtual.yaml"
@@ -46,15 +46,6 @@ def channel() -> str:
 def udp_port() -> int:
     """A port of this test's own: every udp_multicast bus on a port hears every other."""
     return 44000 + (os.getpid() * 7 + next(_unique)) % 9000
-
-
-def wait_for(condition, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 # Through CAN the torque is sent in per-mille of the rated torque: the RMS may

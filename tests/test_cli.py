@@ -23,8 +23,8 @@ def rtctl(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess:
     return subprocess.run([*RTCTL, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
-def assert_one_line_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
-    assert result.returncode == 2, result.stderr
+def assert_one_line_error(result: subprocess.CompletedProcess, *fragments: str, code: int = 2) -> None:
+    assert result.returncode == code, result.stderr
     assert "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1, result.stderr
@@ -214,13 +214,7 @@ def test_an_unusable_status_socket_is_one_line_and_exit_2(tmp_path):
 # ====================================================================== version, python -m rtctl
 def assert_one_line_hardware_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
     """As assert_one_line_error, for exit code 3: the hardware is unavailable at set-up."""
-    assert result.returncode == 3, result.stderr
-    assert "Traceback" not in result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("rtctl: error: ")
-    for fragment in fragments:
-        assert fragment in lines[0]
+    assert_one_line_error(result, *fragments, code=3)
 
 
 def python_m_rtctl(*args: str, cwd: Path) -> subprocess.CompletedProcess:

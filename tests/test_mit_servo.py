@@ -29,7 +29,7 @@ from rtctl.drivers.can.mit.master import MitServo
 from rtctl.runtime import runner
 from rtctl.runtime.config import load_run
 from rtctl.model.errors import ConfigError, DriverError
-from support import RTCTL
+from support import RTCTL, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 MIT_VIRTUAL = REPO / "config" / "mit_virtual.yaml"
@@ -40,15 +40,6 @@ _unique = itertools.count()
 
 def channel() -> str:
     return f"mit_servo_test_{os.getpid()}_{next(_unique)}"
-
-
-def wait_for(condition, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 def mit_run(*overrides, duration: float = 1.0, before=None):

@@ -31,7 +31,7 @@ from rtctl.runtime.notify import Notifier
 from rtctl.runtime.stats import TrackingStats
 from rtctl.runtime.supervisor import Supervisor
 from rtctl.runtime.watchdogs import Watchdogs
-from support import CONFIG
+from support import CONFIG, wait_for
 
 PERIOD = 0.01                # s: 100 Hz, so that a busy 2-core machine does not make the loop late
 WATCHDOG_USEC = 40_000       # $WATCHDOG_USEC: ping every 20 ms at most, so the supervisor polls every 10 ms
@@ -65,15 +65,6 @@ class HeldPlant(driver_class("analytic")):
             self.gate.wait()
             self.held.clear()
         super()._read(out)
-
-
-def wait_for(condition, timeout: float = DEADLINE) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 class Rig:
@@ -158,7 +149,7 @@ class Rig:
     def after_next_poll(self) -> None:
         """Return once a poll that started after now has finished (the one after it has started)."""
         target = self.polls + 2
-        assert wait_for(lambda: self.polls >= target), "the supervisor stopped polling"
+        assert wait_for(lambda: self.polls >= target, DEADLINE), "the supervisor stopped polling"
 
     def stall(self) -> int:
         """Hold the loop in its driver's read; return its tick count, which stays put from then on."""
@@ -188,7 +179,7 @@ def test_pings_flow_while_the_loop_ticks(rig):
     assert r.supervisor.interval == pytest.approx(WATCHDOG_USEC / 4e6)
     assert r.wait_for_pings(3) == 3
     ticks = r.loop.ticks
-    assert wait_for(lambda: r.loop.ticks > ticks)
+    assert wait_for(lambda: r.loop.ticks > ticks, DEADLINE)
     assert r.loop.state == RUNNING and r.loop.fault is None
     assert r.notifier.errors == 0
 
@@ -224,7 +215,7 @@ def test_pings_stop_for_good_once_a_fault_is_latched_though_the_loop_still_ticks
     r.stall()
     time.sleep(0.4)                               # 40 periods: twice the overruns that fault
     r.driver.gate.set()
-    assert wait_for(lambda: r.loop.fault is not None)
+    assert wait_for(lambda: r.loop.fault is not None, DEADLINE)
     assert r.loop.fault.reason == "overrun"
     r.after_next_poll()                           # a poll may have seen the tick just before the fault
     r.drain()

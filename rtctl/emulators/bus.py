@@ -1,12 +1,12 @@
 """What every drive emulator shares: a python-can bus, the arm, a serving thread, a safe shutdown.
 
 A protocol's emulator (:mod:`rtctl.emulators.cia402`, :mod:`rtctl.emulators.mit`)
-subclasses :class:`BusEmulator` and writes only ``handle`` (one received frame)
+subclasses :class:`BusEmulator` and writes only ``on_frame`` (one received base data frame)
 and ``periodic`` (what is due at a time, e.g. heartbeats and time-outs).  The
 arm is ``self.arm``, the pymunk physics of the direct ``pymunk`` backend
 (:class:`rtctl.drivers.sim.pymunk_arm.PymunkArm`), stepped by the emulator
 through the physics protocol; :meth:`restart_arm` puts it back at its initial
-state.  ``handle`` and ``periodic`` run under ``self._lock``, so fault
+state.  ``on_frame`` and ``periodic`` run under ``self._lock``, so fault
 injection from another thread is safe.
 """
 from __future__ import annotations
@@ -49,6 +49,14 @@ class BusEmulator:
         self.arm.reset(self.q0.copy(), np.zeros_like(self.q0))
 
     def handle(self, msg: can.Message, now: float) -> None:
+        """One received frame.  Error, remote and extended frames are no protocol's here:
+        counted, not handled; the rest go to :meth:`on_frame`."""
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            self.counters["ignored"] += 1
+        else:
+            self.on_frame(msg, now)
+
+    def on_frame(self, msg: can.Message, now: float) -> None:
         raise NotImplementedError
 
     def periodic(self, now: float) -> None:

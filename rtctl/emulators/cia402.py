@@ -465,11 +465,8 @@ class DriveEmulator(BusEmulator):
                 f"on {bus.get('interface')} {bus.get('channel') or ''}")
 
     # -- frames ------------------------------------------------------------------------
-    def handle(self, msg: can.Message, now: float) -> None:
-        """One received frame; never raises for a frame's content."""
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            self.counters["ignored"] += 1
-            return
+    def on_frame(self, msg: can.Message, now: float) -> None:
+        """One received base data frame; never raises for a frame's content."""
         fn, node = co.function_of(msg.arbitration_id)
         data = bytes(msg.data)
         try:
