@@ -72,7 +72,8 @@ examples:
 
 _CHECK_EXAMPLES = """\
 Builds every part of the run (driver, controller, trajectory, watchdogs) as
-rtctl run would, but opens no bus and compiles nothing.
+rtctl run would, but opens no bus and compiles nothing; for a CAN run file
+also its emulator section, which only rtctl emulate reads.
 
 examples:
   rtctl check config/default.yaml
@@ -247,8 +248,11 @@ def cmd_run(args) -> int:
 
 def cmd_check(args) -> int:
     from rtctl.runtime import runner
+    from rtctl.tools.emulate import EMULATORS, emulator_options
     path, cfg = _load(args)
     parts = runner.build(cfg)
+    if cfg.driver.name in EMULATORS:       # the emulated drives' section, which rtctl run leaves out
+        emulator_options(path, args.overrides, cfg.driver.name)
     print(f"{path}: ok ({cfg.robot.name}, {parts.cfg.robot.n_joints} joints, {cfg.driver.name} backend, "
           f"{cfg.controller.name} controller, {cfg.trajectory.name} trajectory, "
           f"{'until stopped' if parts.n_ticks is None else f'{parts.n_ticks} ticks'} at {cfg.loop.period * 1e3:g} ms)")

@@ -502,3 +502,8 @@ def test_keys_json_gives_each_key_with_its_unit_bounds_and_default():
 def test_keys_of_an_unknown_section_is_one_line_and_exit_2():
     assert_one_line_error(rtctl("keys", "no_such_section"), "'no_such_section'", "loop", "driver.can_servo",
                           "emulator")
+
+
+def test_check_validates_the_emulator_section_of_a_can_run_file():
+    result = rtctl("check", str(CONFIG / "can_udp.yaml"), "--set", "emulator.faults=[{kind: melt}]")
+    assert_one_line_error(result, "emulator.faults[0].kind", "melt")

@@ -28,13 +28,17 @@ def emulator_class(backend: str) -> type:
     return getattr(importlib.import_module(module), cls)
 
 
+def emulator_options(path, overrides: list[str], backend: str):
+    """The run file's ``emulator`` section for ``backend``'s drives, validated with the file's locations."""
+    return load_section(path, overrides, "emulator", emulator_class(backend).Options)
+
+
 def build_emulator(path, overrides: list[str] = (), bus=None):
     """The emulator of a run file's drives (not started): the run's robot, period and driver
-    section, the ``emulator`` section validated with the file's locations."""
+    section, and its ``emulator`` section."""
     cfg = load_run(path, overrides)
-    cls = emulator_class(cfg.driver.name)
-    options = load_section(path, overrides, "emulator", cls.Options)
-    return cls(cfg.robot, cfg.loop.period, cfg.driver.params, options, bus)
+    options = emulator_options(path, overrides, cfg.driver.name)
+    return emulator_class(cfg.driver.name)(cfg.robot, cfg.loop.period, cfg.driver.params, options, bus)
 
 
 def serve(path, overrides: list[str], log) -> int:
