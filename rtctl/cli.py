@@ -72,7 +72,7 @@ examples:
 
 _CHECK_EXAMPLES = """\
 Builds every part of the run (driver, controller, trajectory, watchdogs) as
-rtctl run would, but opens no bus and compiles nothing; for a CAN run file
+rtctl run would, but opens no bus and runs no tick; for a CAN run file
 also its emulator section, which only rtctl emulate reads.
 
 examples:
