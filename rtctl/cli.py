@@ -262,9 +262,15 @@ def cmd_check(args) -> int:
 def cmd_compare(args) -> int:
     from pathlib import Path
 
-    from rtctl.tools.compare import compare, compare_cases, format_cases, format_comparison, load_cases
     from rtctl.runtime.config import default_config_path
     from rtctl.runtime.jsonfile import write_json
+    from rtctl.tools.compare import (
+        compare,
+        compare_cases,
+        format_cases,
+        format_comparison,
+        load_cases,
+    )
     path = Path(args.config or default_config_path())
     profiles = [Path(p) for p in args.profiles] if args.profiles else None
     if args.cases:

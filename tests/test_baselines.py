@@ -14,9 +14,10 @@ from rtctl.control.pid import PID
 from rtctl.control.pid import Params as PIDParams
 from rtctl.model.dynamics import gravity_torque, rigid_body_terms, work_array
 from rtctl.model.errors import ConfigError
-from support import arm_a_robot
 from rtctl.model.schema import build
 from rtctl.model.trajectory import REF_DDQ, REF_DQ, REF_Q, REF_WIDTH
+
+from support import arm_a_robot
 
 PROFILES = Path(__file__).resolve().parent.parent / "config" / "controllers"
 T = 0.0025

@@ -17,18 +17,18 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import example
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from rtctl.drivers.can.cia402 import codec as co
 from rtctl.drivers.base import Measurement
+from rtctl.drivers.can.cia402 import codec as co
 from rtctl.drivers.can.cia402.master import CanServo, bus_kwargs
 from rtctl.emulators.cia402 import DriveEmulator, inject_over_can
-from rtctl.tools.emulate import build_emulator
+from rtctl.model.errors import ConfigError, DriverError
 from rtctl.runtime import runner
 from rtctl.runtime.config import load_run
-from rtctl.model.errors import ConfigError, DriverError
+from rtctl.tools.emulate import build_emulator
+
 from support import RTCTL, wait_for
 
 REPO = Path(__file__).resolve().parents[1]

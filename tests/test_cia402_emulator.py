@@ -8,8 +8,7 @@ from pathlib import Path
 
 import can
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import example
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from rtctl.drivers.can.cia402 import codec as co

@@ -6,6 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rtctl.drivers.can.cia402 import codec as co
+
+
 def hx(text: str) -> bytes:
     return bytes.fromhex(text)
 

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from support import RTCTL
 
 REPO = Path(__file__).resolve().parents[1]
@@ -381,6 +382,7 @@ def test_run_until_stopped_example_answers_the_status_examples_and_stops_on_sigt
 
 def test_emulate_examples_run_the_drives_and_the_daemon_through_the_bus(tmp_path):
     from rtctl.runtime.config import load_run
+
     from support import check_local_channel
     examples = help_examples("emulate")
     [drives] = [a for a in examples if a[-1] == "&"]

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from rtctl.runtime.config import load_run
 from rtctl.model.errors import ConfigError
+from rtctl.runtime.config import load_run
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"

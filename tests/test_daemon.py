@@ -9,10 +9,10 @@ import subprocess
 import time
 from pathlib import Path
 
-
 from rtctl.runtime.loop import STOPPED
 from rtctl.runtime.status import query
 from rtctl.runtime.telemetry import read_telemetry
+
 from support import RTCTL
 
 REPO = Path(__file__).resolve().parents[1]

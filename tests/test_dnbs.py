@@ -7,11 +7,12 @@ import pytest
 import yaml
 
 from rtctl.control.dnbs import DNBS, JointNetworks, Network, Params, dnbs_joint_step
-from rtctl.model.errors import ConfigError
 from rtctl.control.dnbs.honn import term_set
+from rtctl.model.errors import ConfigError
 from rtctl.model.robot import Link, Robot
 from rtctl.model.schema import build
 from rtctl.model.trajectory import REF_AHEAD, REF_Q, REF_WIDTH
+
 import dnbs_reference as ref_impl
 
 PROFILES = Path(__file__).resolve().parent.parent / "config" / "controllers"

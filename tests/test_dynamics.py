@@ -9,9 +9,16 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.drivers.sim.analytic_arm import AnalyticPlant
 from rtctl.drivers.base import Measurement
-from rtctl.model.dynamics import gravity_torque, kinetic_energy, potential_energy, rigid_body_terms, work_array
+from rtctl.drivers.sim.analytic_arm import AnalyticPlant
+from rtctl.model.dynamics import (
+    gravity_torque,
+    kinetic_energy,
+    potential_energy,
+    rigid_body_terms,
+    work_array,
+)
+
 from oracle import TwoLinkArm
 
 rng = np.random.default_rng(20110207)

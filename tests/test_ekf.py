@@ -2,6 +2,7 @@
 import numpy as np
 
 from rtctl.control.dnbs.ekf import ekf_update
+
 from dnbs_reference import ekf_step
 
 

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from rtctl.control.dnbs.honn import TERM_SETS, honn_features, honn_output, term_set
+
 from dnbs_reference import honn_regressor
 
 

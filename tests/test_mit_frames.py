@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rtctl.drivers.can.mit import codec as mit
 from rtctl.drivers.can.frames import FrameError
+from rtctl.drivers.can.mit import codec as mit
 
 AK = mit.AK80_9                                      # p 12.5 rad, v 50 rad/s, t 18 Nm
 

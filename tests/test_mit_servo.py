@@ -10,7 +10,6 @@ import itertools
 import json
 import math
 import os
-import time
 from pathlib import Path
 
 import can
@@ -20,15 +19,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rtctl.drivers import driver_class
-
-from rtctl.drivers.can.mit import codec as mit
 from rtctl.drivers.base import Measurement
-from rtctl.emulators.mit import MitEmulator
-from rtctl.tools.emulate import build_emulator
+from rtctl.drivers.can.mit import codec as mit
 from rtctl.drivers.can.mit.master import MitServo
+from rtctl.emulators.mit import MitEmulator
+from rtctl.model.errors import ConfigError, DriverError
 from rtctl.runtime import runner
 from rtctl.runtime.config import load_run
-from rtctl.model.errors import ConfigError, DriverError
+from rtctl.tools.emulate import build_emulator
+
 from support import RTCTL, wait_for
 
 REPO = Path(__file__).resolve().parents[1]

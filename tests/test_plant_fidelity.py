@@ -13,9 +13,10 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.drivers.sim.analytic_arm import AnalyticPlant
 from rtctl.drivers.base import Measurement
+from rtctl.drivers.sim.analytic_arm import AnalyticPlant
 from rtctl.drivers.sim.pymunk_arm import PymunkPlant
+
 from oracle import TwoLinkArm, closed_loop
 
 PERIOD = 0.0025                                  # s

@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.drivers.sim.analytic_arm import AnalyticPlant
 from rtctl.drivers.base import Measurement
+from rtctl.drivers.sim.analytic_arm import AnalyticPlant
 from rtctl.drivers.sim.pymunk_arm import PymunkPlant
 from rtctl.model.errors import ConfigError, DriverError
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from rtctl.drivers.base import Measurement
-from rtctl.runtime.stats import TrackingStats
 from rtctl.model.trajectory import REF_Q, REF_WIDTH
+from rtctl.runtime.stats import TrackingStats
 
 T = 0.0025
 

@@ -31,6 +31,7 @@ from rtctl.runtime.notify import Notifier
 from rtctl.runtime.stats import TrackingStats
 from rtctl.runtime.supervisor import Supervisor
 from rtctl.runtime.watchdogs import Watchdogs
+
 from support import CONFIG, wait_for
 
 PERIOD = 0.01                # s: 100 Hz, so that a busy 2-core machine does not make the loop late

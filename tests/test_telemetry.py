@@ -14,8 +14,15 @@ import numpy as np
 import pytest
 
 from rtctl.model.errors import RtctlError
-from rtctl.runtime.telemetry import (Q_REF, TAU, TelemetryConfig, TelemetryWriter, columns_for, joint_column,
-                             read_telemetry)
+from rtctl.runtime.telemetry import (
+    Q_REF,
+    TAU,
+    TelemetryConfig,
+    TelemetryWriter,
+    columns_for,
+    joint_column,
+    read_telemetry,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -8,9 +8,21 @@ import numpy as np
 import pytest
 
 from rtctl.model.errors import ConfigError, TrajectoryError
-from rtctl.model.trajectory import (LOOKAHEAD_TICKS, PAPER_JOINTS, REF_AHEAD, REF_DDQ, REF_DQ, REF_Q,
-                              REF_WIDTH, TRAJECTORIES, PaperJoint, PaperTrajectory,
-                              SetpointTrajectory, TableTrajectory, build_trajectory)
+from rtctl.model.trajectory import (
+    LOOKAHEAD_TICKS,
+    PAPER_JOINTS,
+    REF_AHEAD,
+    REF_DDQ,
+    REF_DQ,
+    REF_Q,
+    REF_WIDTH,
+    TRAJECTORIES,
+    PaperJoint,
+    PaperTrajectory,
+    SetpointTrajectory,
+    TableTrajectory,
+    build_trajectory,
+)
 
 PERIOD = 0.0025
 

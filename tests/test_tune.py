@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from rtctl.runtime.config import load_run
 from rtctl.model.errors import ConfigError
+from rtctl.runtime.config import load_run
 from rtctl.tools.tune import load_space, search, write_profile
 
 REPO = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def test_a_space_without_scenarios_is_refused(tmp_path):
 
 
 def test_small_values_reach_the_config_as_numbers(tmp_path):
-    from rtctl.tools.tune import overrides_for   # the --set lines a candidate becomes
+    from rtctl.tools.tune import overrides_for  # the --set lines a candidate becomes
     overrides = overrides_for(str(REPO / "config/controllers/pid.yaml"), {"kp.0": 1e-05, "kd.1": 3e20, "ki.0": 7.0})
     cfg = load_run(DEFAULT, overrides)
     assert cfg.controller.params.kp[0] == 1e-05 and cfg.controller.params.kd[1] == 3e20

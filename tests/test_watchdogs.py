@@ -6,11 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.runtime import runner
 from rtctl.drivers.base import Measurement
-from rtctl.runtime.config import WatchdogConfig, load_run
 from rtctl.model.errors import ConfigError
 from rtctl.model.trajectory import REF_WIDTH
+from rtctl.runtime import runner
+from rtctl.runtime.config import WatchdogConfig, load_run
 from rtctl.runtime.watchdogs import Watchdogs
 
 T = 0.0025

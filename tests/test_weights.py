@@ -6,11 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rtctl.model.errors import ConfigError, RtctlError
+from rtctl.model.trajectory import REF_WIDTH
 from rtctl.runtime import runner
 from rtctl.runtime.config import load_run
-from rtctl.model.errors import ConfigError, RtctlError
 from rtctl.runtime.telemetry import TAU_CMD, read_telemetry
-from rtctl.model.trajectory import REF_WIDTH
 from rtctl.runtime.weights import load_weights, save_weights
 
 REPO = Path(__file__).resolve().parents[1]

@@ -24,7 +24,8 @@ import numpy as np
 from numba import njit
 
 from rtctl.drivers.sim.driver import PlantOptions, SimulatedDriver
-from rtctl.model.dynamics import WORK_ROWS as DYN_ROWS, rigid_body_terms
+from rtctl.model.dynamics import WORK_ROWS as DYN_ROWS
+from rtctl.model.dynamics import rigid_body_terms
 from rtctl.model.robot import Robot
 from rtctl.model.schema import param
 

@@ -22,9 +22,9 @@ from typing import Any
 import yaml
 
 from rtctl.model.errors import ConfigError
-from rtctl.runtime.realtime import RealtimeConfig
 from rtctl.model.robot import Robot
 from rtctl.model.schema import Choice, Selected, build, format_path, param
+from rtctl.runtime.realtime import RealtimeConfig
 from rtctl.runtime.telemetry import TelemetryConfig
 
 

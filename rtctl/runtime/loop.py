@@ -36,12 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from rtctl.drivers.base import Driver, Measurement
 from rtctl.control.base import Controller
+from rtctl.drivers.base import Driver, Measurement
+from rtctl.model.trajectory import REF_WIDTH, Trajectory
 from rtctl.runtime.stats import TrackingStats
 from rtctl.runtime.telemetry import JOINT_FIELDS, TelemetryWriter
 from rtctl.runtime.timing import TickTiming
-from rtctl.model.trajectory import REF_WIDTH, Trajectory
 from rtctl.runtime.watchdogs import REASONS, Fault, Watchdogs
 
 RUNNING, RAMPING, STOPPED = 0, 1, 2

@@ -16,21 +16,21 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
+from rtctl.control import controller_class
+from rtctl.control.base import Controller
 from rtctl.drivers import driver_class
 from rtctl.drivers.base import Driver
+from rtctl.model.errors import ConfigError
+from rtctl.model.trajectory import Trajectory, build_trajectory
 from rtctl.runtime import weights
 from rtctl.runtime.clock import RealtimeClock, SimulatedClock
 from rtctl.runtime.config import RunConfig
-from rtctl.control import controller_class
-from rtctl.control.base import Controller
-from rtctl.model.errors import ConfigError
 from rtctl.runtime.loop import EXTRA_COLUMNS, Loop
 from rtctl.runtime.notify import Notifier
 from rtctl.runtime.realtime import RealtimeSetup
 from rtctl.runtime.stats import TrackingStats
-from rtctl.runtime.telemetry import TelemetryWriter, columns_for
-from rtctl.model.trajectory import Trajectory, build_trajectory
 from rtctl.runtime.supervisor import Supervisor
+from rtctl.runtime.telemetry import TelemetryWriter, columns_for
 from rtctl.runtime.watchdogs import Watchdogs
 
 

@@ -12,8 +12,8 @@ import os
 import socket
 
 from rtctl.model.errors import RtctlError
-from rtctl.runtime.loop import STATE_NAMES
 from rtctl.runtime.jsonfile import json_safe
+from rtctl.runtime.loop import STATE_NAMES
 
 
 def snapshot(loop, started_at: float, now: float) -> dict:

@@ -18,9 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from rtctl.runtime.config import WatchdogConfig
 from rtctl.model.errors import ConfigError
-
+from rtctl.runtime.config import WatchdogConfig
 
 REASONS = ("overrun", "saturation", "nonfinite_torque", "nonfinite_state", "joint_limit", "speed_limit",
            "tracking_error", "stale_measurement", "driver_fault", "stop_requested")

@@ -30,14 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
+from rtctl.control import controller_class
 from rtctl.drivers import driver_class
 from rtctl.drivers.base import Measurement
-from rtctl.runtime import runner
-from rtctl.runtime.config import default_config_path, load_run, yaml_number
-from rtctl.control import controller_class
-from rtctl.runtime.jsonfile import write_json
 from rtctl.model.schema import Selected
 from rtctl.model.trajectory import REF_WIDTH
+from rtctl.runtime import runner
+from rtctl.runtime.config import default_config_path, load_run, yaml_number
+from rtctl.runtime.jsonfile import write_json
 
 TARGETS = {"controller_step_us": 5.0, "tick_us": 100.0, "sim_speed_x": {"pymunk": 25.0, "analytic": 200.0}}
 

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import yaml
 
-from rtctl.runtime import runner
-from rtctl.runtime.config import load_run
 from rtctl.control import CONTROLLERS, controller_class
 from rtctl.model.errors import ConfigError
+from rtctl.runtime import runner
+from rtctl.runtime.config import load_run
 
 
 def default_profiles(run_file: Path, robot_name: str) -> list[Path]:

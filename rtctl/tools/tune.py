@@ -39,9 +39,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rtctl.runtime.config import read_yaml, Source, load_run, yaml_number
 from rtctl.model.errors import ConfigError, RtctlError
-from rtctl.model.schema import param, build
+from rtctl.model.schema import build, param
+from rtctl.runtime.config import Source, load_run, read_yaml, yaml_number
 
 FAULT_PENALTY = 10.0
 BATCH = 4   # candidates drawn at a time; fixed, so the search does not depend on the worker count

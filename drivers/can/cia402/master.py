@@ -49,7 +49,7 @@ import time
 from dataclasses import dataclass
 
 import can
-import canopen        # at the top: a missing package makes the registry say "backend unavailable"
+import canopen  # at the top: a missing package makes the registry say "backend unavailable"
 import numpy as np
 
 from rtctl.drivers.base import Measurement

@@ -4,8 +4,21 @@ from __future__ import annotations
 import numpy as np
 
 from rtctl.control.dnbs.honn import term_set
-from rtctl.control.dnbs.layout import (HYPER_LAST, HYPER_SAT, IN_OFFSET, IN_ROWS, IN_SCALE, IN_TANH, IN_Z,
-                                       NODE_BOUND, NODE_K, NODE_LEAK, NODE_Q, NODE_ROWS, NODE_S)
+from rtctl.control.dnbs.layout import (
+    HYPER_LAST,
+    HYPER_SAT,
+    IN_OFFSET,
+    IN_ROWS,
+    IN_SCALE,
+    IN_TANH,
+    IN_Z,
+    NODE_BOUND,
+    NODE_K,
+    NODE_LEAK,
+    NODE_Q,
+    NODE_ROWS,
+    NODE_S,
+)
 from rtctl.control.dnbs.params import Network
 from rtctl.model.errors import ConfigError
 

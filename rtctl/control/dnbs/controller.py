@@ -11,7 +11,6 @@ from rtctl.control.dnbs.params import E2_SIGNS, JointNetworks, Params
 from rtctl.model.errors import ConfigError
 
 
-
 def _check_joint(key: str, joint: JointNetworks, e1_rate: str, period: float) -> None:
     """ConfigError, naming the key, for options that cannot act where they are set."""
     for option in ("feedforward", "hold_band"):

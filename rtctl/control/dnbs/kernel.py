@@ -11,9 +11,27 @@ from numba import njit
 
 from rtctl.control.dnbs.ekf import ekf_update
 from rtctl.control.dnbs.honn import honn_features, honn_output
-from rtctl.control.dnbs.layout import (HYPER_ETA, HYPER_GAIN, HYPER_HOLD, HYPER_KAPPA, HYPER_LAST, HYPER_LIMIT,
-                                       HYPER_OUT, HYPER_R, HYPER_RATE, HYPER_SAT, IN_OFFSET, IN_SCALE, IN_TANH,
-                                       IN_Z, NODE_BOUND, NODE_K, NODE_LEAK, NODE_Q, NODE_S)
+from rtctl.control.dnbs.layout import (
+    HYPER_ETA,
+    HYPER_GAIN,
+    HYPER_HOLD,
+    HYPER_KAPPA,
+    HYPER_LAST,
+    HYPER_LIMIT,
+    HYPER_OUT,
+    HYPER_R,
+    HYPER_RATE,
+    HYPER_SAT,
+    IN_OFFSET,
+    IN_SCALE,
+    IN_TANH,
+    IN_Z,
+    NODE_BOUND,
+    NODE_K,
+    NODE_LEAK,
+    NODE_Q,
+    NODE_S,
+)
 from rtctl.model.trajectory import REF_AHEAD, REF_Q
 
 
