@@ -13,8 +13,14 @@ loop:
   duration: .inf        # until SIGTERM / SIGINT (systemctl stop): a controlled stop (SS1)
   clock: realtime
 watchdogs:
+  # A late tick costs a held command (rtctl/runtime/watchdogs.py, docs/install.md "Late ticks"):
+  # faults come from a gap between two commands longer than max_command_gap, or from late ticks
+  # outnumbering on-time ones by overrun_threshold.  The simulated arm here holds a command as
+  # long as it must (it has no command time-out), so its gap only has to outlast the ~100 ms
+  # pauses a loaded VM gives every process (the arm's tracking suffers for them, install.md says
+  # how much).  With real drives, delete this line (default 0.05 s) or set their command time-out.
+  max_command_gap: 0.25
   overrun_threshold: 20
-  max_consecutive_overruns: 5
   saturation_time: 0.5
   saturation_action: fault
 safe_stop:

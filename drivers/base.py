@@ -67,13 +67,16 @@ class Driver(ABC):
         self.applied = np.zeros(self.n_joints)   # torque acting from now to the next tick, Nm
         self.state = "closed"
         self._fault: str | None = None
-        _clamp(self.command, self.torque_limit, self.command)  # compile before any tick
 
     # -- lifecycle -----------------------------------------------------
     def open(self) -> None:
+        """Open the hardware and compile the clamp kernel, so that the first tick compiles nothing
+        (here, not in ``__init__``: ``rtctl check`` builds a driver and must compile nothing).
+        Raises DriverError if the driver is already open; what the backend raises passes through."""
         if self.state != "closed":
             raise DriverError(f"{type(self).__name__}.open(): driver is already {self.state}")
         self._open()
+        _clamp(self.command, self.torque_limit, self.command)
         self.state = "opened"
 
     def enable(self) -> None:

@@ -13,4 +13,8 @@ the import-linter contract in pyproject.toml):
 beside the runtime; nothing below the commands imports it.
 """
 
+# First, before any module of rtctl decorates a kernel: where numba caches them, and a damaged or
+# unwritable cache made a cache miss instead of a crash (issue 10; imports no numba itself).
+from rtctl import numba_cache  # noqa: F401
+
 __version__ = "0.2.0"

@@ -4,8 +4,10 @@ Every error rtctl expects ends as one line on stderr (``rtctl: error: ...``,
 no traceback) and an exit code that tells a supervisor (the systemd unit)
 whether retrying can help:
 
-- 0: the run completed, or stopped on request (SIGTERM or SIGINT ramp the
-  torque down, SS1, then the drives are disabled).
+- 0: the run completed, or stopped on request (SIGTERM, SIGINT or SIGHUP
+  ramp the torque down, SS1, then the drives are disabled; a second one cuts
+  it at once; before the first tick nothing is enabled).  The whole signal
+  policy of rtctl run: :mod:`rtctl.runtime.runner`.
 - 1: a fault was latched during the run (the loop's safe stop; the reason on
   one line).  Not an exception: the run's summary carries the fault.
 - 2: a bad invocation or config (:class:`ConfigError`, :class:`TrajectoryError`,
@@ -15,11 +17,13 @@ whether retrying can help:
 - 3: the hardware is unavailable at set-up (:class:`DriverError`: the CAN
   bus cannot be opened, a drive does not answer or cannot be enabled): it
   may be powered off, so the systemd unit retries with a back-off.
-- 130: interrupted (SIGINT) before the run started.
+- 130: interrupted (SIGINT) before the run started: a command other than run,
+  or rtctl run before it took the signals over (Python's start-up).
 """
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 
@@ -36,11 +40,11 @@ EXIT_INTERRUPTED = 130    # 128 + SIGINT, as a shell reports it
 
 _EXIT_CODES = """\
 exit codes:
-  0    the run completed, or stopped on request (SIGTERM or SIGINT: torque ramped down)
+  0    the run completed, or stopped on request (SIGTERM, SIGINT, SIGHUP: torque ramped down)
   1    a fault latched during a run (the reason on one line)
   2    bad invocation or config (bad file, key, value; a backend's library missing)
   3    hardware unavailable: the bus cannot be opened, a drive does not answer at set-up
-  130  interrupted before the run started
+  130  interrupted before the run started (Ctrl-C in the other commands)
 """
 
 _TOP_EXAMPLES = """\
@@ -57,7 +61,9 @@ _RUN_EXAMPLES = """\
 --duration inf (or a run file's loop.duration: .inf) runs until SIGTERM or SIGINT
 (Ctrl-C); either stops the arm under control: the torque ramps down over
 safe_stop.ramp_time (SS1), the drives are disabled, the telemetry is flushed,
-exit code 0.
+exit code 0.  A second one while the torque ramps down cuts it at once; one
+during the warm-up ends the run before any drive is enabled.  SIGHUP stops
+the same way; SIGUSR1, SIGUSR2 and Ctrl-Z are ignored.
 
 examples:
   rtctl run                                   # the paper's experiment: 20 s, simulated arm A
@@ -199,6 +205,8 @@ def _parser() -> argparse.ArgumentParser:
     status = _subparser(sub, "status", "show a running daemon's live state", _STATUS_EXAMPLES)
     status.add_argument("--socket", required=True, metavar="PATH", help="the daemon's status socket")
     status.add_argument("--json", action="store_true", help="print the raw JSON snapshot")
+    status.add_argument("--timeout", type=float, default=2.0, metavar="S",
+                        help="give up after S seconds for the whole exchange (default 2)")
 
     emulate = _subparser(sub, "emulate", "run the emulated drives of a can_servo or mit_servo run file until "
                                          "SIGTERM or SIGINT", _EMULATE_EXAMPLES)
@@ -226,24 +234,46 @@ def _load(args):
 
 
 def cmd_run(args) -> int:
-    from rtctl.runtime import runner
+    # Every signal is held back while the runner is imported (Numba and the kernels' modules: up to a
+    # second or more), so that a SIGTERM now is no kill but a stop request, delivered to the run's
+    # handlers once they are in.  They stay for the rest of the process (rtctl.runtime.runner).
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, signal.valid_signals())
+    try:
+        from rtctl.runtime import runner
+        stop = runner.StopSignals()
+        runner.install_signals(stop)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
     from rtctl.runtime.jsonfile import write_json
     from rtctl.tools.results import format_report
     path, cfg = _load(args)
     cfg = runner.with_overrides(cfg, args.duration, args.realtime, args.telemetry)
-    print(f"rtctl run {path}", flush=True)
+    runner.emit(f"rtctl run {path}", sys.stdout)      # emit: a closed stdout does not end the run
     summary = runner.execute(runner.build(cfg), started=_STARTED, load_weights=args.load_weights,
-                             save_weights=args.save_weights)
-    print(format_report(summary))
+                             save_weights=args.save_weights, stop=stop)
+    runner.emit(format_report(summary), sys.stdout)
     if args.summary_json:
         write_json(args.summary_json, summary)
     if summary["faults"]:
         f = summary["faults"][0]
-        print(f"rtctl: stopped on fault: {f['reason']} at tick {f['tick']}: {f['detail']}", file=sys.stderr)
+        runner.emit(f"rtctl: stopped on fault: {f['reason']} at tick {f['tick']}: {f['detail']}")
         return EXIT_FAULT
     if summary["stop"]:
-        print(f"rtctl: stopped on request at tick {summary['stop']['tick']} (controlled stop)", file=sys.stderr)
+        runner.emit(f"rtctl: stopped on request {_how_stopped(summary)}")
     return EXIT_OK
+
+
+def _how_stopped(summary: dict) -> str:
+    """The end of the line for a requested stop: when, and how the torque came off."""
+    if summary["ticks"] == 0:
+        return "before the first tick (no drive was enabled)"
+    at = f"at tick {summary['stop']['tick']}"
+    action, ramp = summary["safe_stop"]["action"], summary["safe_stop"]["ramp_ticks"]
+    if action == "ss1":
+        return f"{at} (controlled stop: torque ramped down over {ramp} ticks)"
+    if action == "ss1_cut":
+        return f"{at} (controlled stop cut short after {ramp} ticks by a second request: torque off at once)"
+    return f"{at} (torque off at once)"
 
 
 def cmd_check(args) -> int:
@@ -309,7 +339,7 @@ def cmd_status(args) -> int:
     import json
 
     from rtctl.runtime.status import format_status, query
-    snapshot = query(args.socket)
+    snapshot = query(args.socket, args.timeout)
     print(json.dumps(snapshot, indent=2) if args.json else format_status(snapshot))
     return EXIT_OK
 

@@ -458,8 +458,8 @@ def key_line(output: str, key: str) -> str:
 def test_keys_prints_type_unit_range_default_and_description_of_every_run_file_key():
     result = rtctl("keys")
     assert result.returncode == 0, result.stderr
-    assert key_line(result.stdout, "loop.period") == "loop.period float s > 0, <= 1 default 0.0025 control period T"
-    assert key_line(result.stdout, "robot.links[i].mass") == "robot.links[i].mass float kg > 0 required link mass"
+    assert key_line(result.stdout, "loop.period") == "loop.period float s >= 0.0001, <= 1 default 0.0025 control period T"
+    assert key_line(result.stdout, "robot.links[i].mass") == "robot.links[i].mass float kg > 0, <= 1e+06 required link mass"
     for key in ("driver.backend", "driver.nodes", "driver.motors", "controller.kp", "trajectory.file",
                 "watchdogs.stale_ticks", "status.socket", "name", "emulator.faults"):
         assert any(line.split()[:1] == [key] for line in result.stdout.splitlines()), key
@@ -497,7 +497,7 @@ def test_keys_json_gives_each_key_with_its_unit_bounds_and_default():
     assert result.returncode == 0, result.stderr
     keys = {k["key"]: k for k in json.loads(result.stdout)}
     assert list(keys) == ["loop.period", "loop.duration", "loop.clock"]
-    assert keys["loop.period"]["unit"] == "s" and keys["loop.period"]["bounds"] == {"gt": 0, "le": 1.0}
+    assert keys["loop.period"]["unit"] == "s" and keys["loop.period"]["bounds"] == {"ge": 0.0001, "le": 1.0}
     assert keys["loop.duration"]["default"] == "20.0" and keys["loop.duration"]["required"] is False
 
 

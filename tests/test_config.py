@@ -127,7 +127,7 @@ def test_missing_required_key_is_named(tmp_path):
 
 @pytest.mark.parametrize("override, key, bound", [
     ("robot.links.0.mass=-1.0", "robot.links[0].mass", "> 0"),
-    ("loop.period=0", "loop.period", "> 0"),
+    ("loop.period=0", "loop.period", ">= 0.0001"),
     ("robot.links.1.torque_limit=0", "robot.links[1].torque_limit", "> 0"),
     ("robot.links.0.encoder_counts=0", "robot.links[0].encoder_counts", ">= 1"),
 ])

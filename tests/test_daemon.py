@@ -77,7 +77,7 @@ def test_sigterm_ramps_down_flushes_and_exits_0_with_the_notify_protocol_spoken(
         assert any(m.startswith("STATUS=") for m in notify.messages)
         status = query(str(tmp_path / "status.sock"))
         assert status["state"] == "running" and status["ticks"] > 0 and status["fault"] is None
-        assert oct(os.stat(tmp_path / "status.sock").st_mode & 0o777) == "0o600"
+        assert oct(os.stat(tmp_path / "status.sock").st_mode & 0o777) == "0o660"
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
     finally:

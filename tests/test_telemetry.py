@@ -7,13 +7,13 @@ import subprocess
 import sys
 import textwrap
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rtctl.model.errors import RtctlError
+from rtctl.model.errors import ConfigError, RtctlError
+from rtctl.runtime.config import load_run
 from rtctl.runtime.telemetry import (
     Q_REF,
     TAU,
@@ -23,6 +23,8 @@ from rtctl.runtime.telemetry import (
     joint_column,
     read_telemetry,
 )
+
+from support import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -182,18 +184,87 @@ def test_write_error_in_the_thread_is_raised_by_close(tmp_path):
         writer.close()
 
 
-def test_write_error_in_the_thread_is_raised_by_a_later_advance(tmp_path):
+def test_write_error_in_the_thread_sets_failed_and_advance_never_raises(tmp_path):
+    # The loop reads the flag each tick; an exception out of advance would skip its safe stop.
     fifo = tmp_path / "pipe.csv"
     os.mkfifo(fifo)
     reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
     writer = TelemetryWriter(fifo, ["t"], chunk_rows=1)
     os.close(reader)
+
+    def advance_once() -> bool:
+        writer.block[writer.row] = 0.0
+        writer.advance()          # hands a block off each time; must not raise
+        return writer.failed
+    assert wait_for(advance_once, timeout=30.0, poll=1e-4)
+    assert str(writer.error) == f"writing telemetry file {fifo} failed: Broken pipe"
     with pytest.raises(RtctlError, match="Broken pipe"):
-        for _ in range(100_000):  # each advance hands a block off; a later one sees the failure
-            writer.block[writer.row] = 0.0
-            writer.advance()
-            time.sleep(1e-4)  # lets the writer thread run
-    writer.close()  # reported once: close does not raise it again
+        writer.close()            # not taken: close reports it
+
+
+def test_a_write_error_taken_is_not_raised_again_by_close(tmp_path):
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
+    writer = TelemetryWriter(fifo, ["t"], chunk_rows=1)
+    os.close(reader)
+    writer.block[writer.row] = 0.0
+    writer.advance()
+    assert wait_for(lambda: writer.failed, timeout=30.0)
+    assert "Broken pipe" in str(writer.take_error())
+    assert writer.take_error() is None      # once: whoever took it reports it (the loop, as a fault)
+    writer.close()
+
+
+# Writes telemetry in a private mount namespace onto a 64 KiB tmpfs, a real full disk (ENOSPC), and
+# copies the file out before the namespace, and the tmpfs with it, goes away.
+FULL_DISK_CHILD = textwrap.dedent("""\
+    import shutil, sys, time
+    from rtctl.runtime.telemetry import TelemetryWriter
+    disk, out = sys.argv[1], sys.argv[2]
+    writer = TelemetryWriter(disk + "/run.csv", ["t", "q1", "q2"], chunk_rows=100)
+    k = 0
+    while not writer.failed:
+        writer.block[writer.row] = (k, k / 3.0, -k / 7.0)
+        writer.advance()
+        k += 1
+        if writer.row == 0:
+            time.sleep(0.001)       # lets the writer thread run
+    print(writer.error, flush=True)
+    writer.take_error()
+    writer.close()
+    shutil.copy(disk + "/run.csv", out)
+    """)
+
+
+def skip_without_a_private_tmpfs(folder: Path) -> None:
+    """Mounting a tmpfs needs a private mount namespace, i.e. root or a user namespace (CI runs as root)."""
+    probe = subprocess.run(["unshare", "--mount", "--propagation", "private", "sh", "-c",
+                            f'mount -t tmpfs -o size=64k tmpfs "{folder}"'], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"cannot mount a private tmpfs here: {probe.stderr.strip()}")
+
+
+def test_a_full_disk_sets_failed_and_leaves_complete_lines_only(tmp_path):
+    disk, out = tmp_path / "disk", tmp_path / "run.csv"
+    disk.mkdir()
+    skip_without_a_private_tmpfs(disk)
+    script = f'mount -t tmpfs -o size=64k tmpfs "{disk}" && exec "{sys.executable}" -c "$0" "{disk}" "{out}"'
+    done = subprocess.run(["unshare", "--mount", "--propagation", "private", "sh", "-c", script, FULL_DISK_CHILD],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"writing telemetry file {disk}/run.csv failed: No space left on device"
+    data = out.read_bytes()
+    assert data.endswith(b"\n") and len(data) < 64 * 1024  # cut back to the last complete block
+    columns, rows = read_telemetry(out)
+    k = np.arange(rows.shape[0])
+    assert rows.shape[0] > 0 and rows.shape[0] % 100 == 0
+    np.testing.assert_array_equal(rows, np.column_stack([k, k / 3.0, -k / 7.0]))
+
+
+def test_chunk_rows_has_an_upper_bound():
+    with pytest.raises(ConfigError, match="chunk_rows"):
+        load_run(REPO / "config" / "default.yaml", ["telemetry.chunk_rows=100001"])
 
 
 def test_config_defaults_mean_no_telemetry():

@@ -1,6 +1,7 @@
 """Watchdogs turn trouble into Fault data: overruns, saturation, non-finite values, driver faults."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,8 @@ from rtctl.model.trajectory import REF_WIDTH
 from rtctl.runtime import runner
 from rtctl.runtime.config import WatchdogConfig, load_run
 from rtctl.runtime.watchdogs import Watchdogs
+
+from support import CONFIG
 
 T = 0.0025
 LIMIT = np.array([150.0, 15.0])
@@ -65,6 +68,80 @@ def test_skipped_periods_count_as_overruns():
     wd = watchdogs(max_consecutive_overruns=3, overrun_threshold=100)
     fault = wd.check_deadline(5, 5 * T, True, 2)   # late, and 2 periods were skipped before it
     assert fault is not None and wd.overruns == 3
+
+
+# The deadline policy (rtctl/runtime/watchdogs.py): a late tick is a held command; a gap longer than
+# max_command_gap, or late ticks outnumbering on-time ones, is a fault.  The defaults: 0.05 s, 20.
+
+def test_one_wake_up_10_ms_late_is_no_fault():
+    wd = watchdogs()
+    assert wd.check_deadline(4, 4 * T, True, 4) is None     # 4 periods skipped and the tick itself late
+    assert wd.overruns == 5                                 # still counted, as before
+
+
+def test_a_single_skip_as_long_as_the_command_gap_is_no_fault():
+    wd = watchdogs(max_command_gap=0.05)
+    assert wd.check_deadline(20, 20 * T, True, 19) is None  # 20 periods between two commands: 50 ms
+
+
+def test_commands_stopping_for_longer_than_the_gap_fault():
+    wd = watchdogs(max_command_gap=0.05)
+    fault = wd.check_deadline(21, 21 * T, False, 20)        # 21 periods: 52.5 ms without a command
+    assert fault.reason == "overrun" and fault.tick == 21
+    assert "52.5 ms" in fault.detail and "watchdogs.max_command_gap 0.05 s" in fault.detail
+
+
+def test_the_command_gap_is_seconds_whatever_the_period():
+    wd = Watchdogs(WatchdogConfig(max_command_gap=0.05), LIMIT, 0.001)
+    assert wd.check_deadline(50, 0.050, False, 49) is None  # 50 ms
+    assert wd.check_deadline(101, 0.101, False, 50).reason == "overrun"   # 51 ms
+
+
+def test_a_period_longer_than_the_gap_faults_on_any_skipped_period():
+    wd = Watchdogs(WatchdogConfig(max_command_gap=0.05), LIMIT, 0.1)
+    assert wd.check_deadline(0, 0.0, False, 0) is None      # one period between commands: the loop's rate
+    assert wd.check_deadline(2, 0.2, False, 1).reason == "overrun"
+
+
+def test_an_infinite_command_gap_never_faults():
+    wd = watchdogs(max_command_gap=math.inf)
+    assert wd.check_deadline(400_000, 1000.0, False, 399_999) is None
+
+
+def test_long_skips_between_on_time_ticks_never_fault():
+    wd = watchdogs()
+    k = 0
+    for _ in range(1000):                                   # 40 ms away, then one tick on time: for 40 s
+        k += 17
+        assert wd.check_deadline(k, k * T, True, 16) is None
+        k += 1
+        assert wd.check_deadline(k, k * T, False, 0) is None
+
+
+def test_a_late_tick_costs_the_leaky_counter_one_however_many_periods_it_skipped():
+    wd = watchdogs(overrun_threshold=3)
+    for k in (11, 22):
+        assert wd.check_deadline(k, k * T, True, 10) is None
+    assert wd.overrun_level == 2
+
+
+def test_sustained_overload_faults_by_the_leaky_counter():
+    wd = watchdogs(overrun_threshold=20)
+    faults = [wd.check_deadline(2 * i, 2 * i * T, False, 1) for i in range(1, 21)]   # every other period
+    assert faults[:19] == [None] * 19
+    assert faults[19].reason == "overrun" and "leaky overrun counter reached 20" in faults[19].detail
+
+
+def test_a_run_file_that_sets_max_consecutive_overruns_loads_and_keeps_its_old_rule():
+    cfg = load_run(DEFAULT, ["watchdogs.max_consecutive_overruns=5"]).watchdogs
+    fault = Watchdogs(cfg, LIMIT, T).check_deadline(4, 4 * T, True, 4)   # 10 ms late: 5 in a row
+    assert fault.reason == "overrun" and "max_consecutive_overruns, deprecated" in fault.detail
+
+
+def test_the_daemon_run_file_rides_out_a_100_ms_pause_of_the_machine():
+    cfg = load_run(CONFIG / "daemon.yaml").watchdogs
+    wd = Watchdogs(cfg, LIMIT, T)
+    assert wd.check_deadline(41, 41 * T, True, 40) is None  # 102.5 ms, as a loaded VM pauses every process
 
 
 def test_nonfinite_torque_faults_naming_the_joint(parts):

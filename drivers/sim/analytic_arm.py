@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from rtctl.drivers.sim.driver import PlantOptions, SimulatedDriver
+from rtctl.drivers.sim.driver import MAX_SUBSTEPS, PlantOptions, SimulatedDriver
 from rtctl.model.dynamics import WORK_ROWS as DYN_ROWS
 from rtctl.model.dynamics import rigid_body_terms
 from rtctl.model.robot import Robot
@@ -40,7 +40,7 @@ WORK_ROWS = DYN + DYN_ROWS
 
 @dataclass(frozen=True)
 class AnalyticPlantOptions(PlantOptions):
-    substeps: int = param(1, doc="RK4 steps per control period", ge=1)
+    substeps: int = param(1, doc="RK4 steps per control period", ge=1, le=MAX_SUBSTEPS)
 
 
 @njit(cache=True)

@@ -34,22 +34,34 @@ from numba import njit
 
 from rtctl.drivers.base import Driver, Measurement
 from rtctl.model.errors import ConfigError, DriverError
-from rtctl.model.robot import Robot
+from rtctl.model.robot import MAX_ANGLE, MAX_SPEED, Robot
 from rtctl.model.schema import param
 
 TWO_PI = 2.0 * math.pi
+# Physics steps per control period, at most: 1000 steps of the longest period (1 s) is a 1 ms
+# step, finer than any plant here needs; each tick runs every step, so more only slows the run.
+MAX_SUBSTEPS = 1000
 
 
 @dataclass(frozen=True)
 class PlantOptions:
     """Config keys shared by every simulated plant (``driver.*``)."""
 
-    substeps: int = param(doc="physics steps per control period", ge=1)
-    encoder_noise_counts: float = param(0.0, doc="standard deviation of the encoder noise", unit="counts", ge=0)
-    actuation_delay_ticks: int = param(0, doc="ticks between writing a command and its taking effect", ge=0)
-    seed: int = param(0, doc="seed of the encoder-noise generator")
-    initial_q: tuple[float, ...] = param((), doc="initial joint angles; empty means all zero", unit="rad")
-    initial_dq: tuple[float, ...] = param((), doc="initial joint velocities; empty means all zero", unit="rad/s")
+    # <= MAX_SUBSTEPS: every tick runs them all (1e9 made a run that never ends)
+    substeps: int = param(doc="physics steps per control period", ge=1, le=MAX_SUBSTEPS)
+    # <= 1e6 counts: noise wider than a million counts is no encoder's
+    encoder_noise_counts: float = param(0.0, doc="standard deviation of the encoder noise", unit="counts", ge=0,
+                                        le=1e6)
+    # <= 1000 ticks: the delay line holds one command per tick (1e9 of them exhausted the memory);
+    # 1000 ticks are 2.5 s at the default period, far beyond any drive bus's latency
+    actuation_delay_ticks: int = param(0, doc="ticks between writing a command and its taking effect", ge=0,
+                                       le=1000)
+    # 0 .. 2^32-1, a seed any numpy generator takes (numpy refused a negative one with ValueError)
+    seed: int = param(0, doc="seed of the encoder-noise generator", ge=0, le=2 ** 32 - 1)
+    initial_q: tuple[float, ...] = param((), doc="initial joint angles; empty means all zero", unit="rad",
+                                         ge=-MAX_ANGLE, le=MAX_ANGLE)
+    initial_dq: tuple[float, ...] = param((), doc="initial joint velocities; empty means all zero", unit="rad/s",
+                                          ge=-MAX_SPEED, le=MAX_SPEED)
     quantize: bool = param(True, doc="round encoder readings down to whole counts")
 
 

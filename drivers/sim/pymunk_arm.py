@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
-from rtctl.drivers.sim.driver import PlantOptions, SimulatedDriver
+from rtctl.drivers.sim.driver import MAX_SUBSTEPS, PlantOptions, SimulatedDriver
 from rtctl.model.errors import ConfigError
 from rtctl.model.robot import Robot
 from rtctl.model.schema import param
@@ -48,8 +48,9 @@ HELD_RATE = 1e-9
 
 @dataclass(frozen=True)
 class PymunkPlantOptions(PlantOptions):
-    substeps: int = param(10, doc="pymunk steps per control period", ge=1)
-    solver_iterations: int = param(10, doc="pymunk constraint-solver iterations per step", ge=1)
+    substeps: int = param(10, doc="pymunk steps per control period", ge=1, le=MAX_SUBSTEPS)
+    # <= 1000: pymunk runs them all every step; its default is 10
+    solver_iterations: int = param(10, doc="pymunk constraint-solver iterations per step", ge=1, le=1000)
 
 
 class PymunkArm:

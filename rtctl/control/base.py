@@ -69,6 +69,11 @@ class Controller(ABC):
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore what :meth:`state_dict` returned."""
 
+    def optional_state(self) -> frozenset[str]:
+        """Keys of :meth:`state_dict` a weights file may lack (files written before the key was
+        kept): :meth:`load_state` restores a default for them.  Default: none, every key is needed."""
+        return frozenset()
+
     def start_warm(self) -> None:
         """Called after :meth:`load_state` on a warm start (``--load-weights``): adapt the
         restored memory to a start at rest.  Default: keep it as it is."""

@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from rtctl.control.base import Controller
-from rtctl.control.pid import per_joint
+from rtctl.control.pid import MAX_GAIN, per_joint
 from rtctl.model.dynamics import rigid_body_terms, work_array
 from rtctl.model.schema import param
 from rtctl.model.trajectory import REF_DDQ, REF_DQ, REF_Q
@@ -25,8 +25,10 @@ from rtctl.model.trajectory import REF_DDQ, REF_DQ, REF_Q
 
 @dataclass(frozen=True)
 class Params:
-    kp: tuple[float, ...] = param(doc="position gain per joint (natural frequency squared)", unit="1/s^2", ge=0)
-    kv: tuple[float, ...] = param(doc="velocity gain per joint (twice damping times frequency)", unit="1/s", ge=0)
+    kp: tuple[float, ...] = param(doc="position gain per joint (natural frequency squared)", unit="1/s^2", ge=0,
+                                  le=MAX_GAIN)
+    kv: tuple[float, ...] = param(doc="velocity gain per joint (twice damping times frequency)", unit="1/s", ge=0,
+                                  le=MAX_GAIN)
     friction_compensation: bool = param(False, doc="add fv dq_d + fc sign(dq_d) from the robot's friction values")
 
 

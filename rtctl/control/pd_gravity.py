@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 from rtctl.control.base import Controller
-from rtctl.control.pid import per_joint
+from rtctl.control.pid import MAX_GAIN, per_joint
 from rtctl.model.dynamics import gravity_torque
 from rtctl.model.schema import param
 from rtctl.model.trajectory import REF_DQ, REF_Q
@@ -20,8 +20,8 @@ from rtctl.model.trajectory import REF_DQ, REF_Q
 
 @dataclass(frozen=True)
 class Params:
-    kp: tuple[float, ...] = param(doc="proportional gain per joint", unit="Nm/rad", ge=0)
-    kv: tuple[float, ...] = param(doc="velocity gain per joint, on dq_d - dq", unit="Nm s/rad", ge=0)
+    kp: tuple[float, ...] = param(doc="proportional gain per joint", unit="Nm/rad", ge=0, le=MAX_GAIN)
+    kv: tuple[float, ...] = param(doc="velocity gain per joint, on dq_d - dq", unit="Nm s/rad", ge=0, le=MAX_GAIN)
 
 
 @njit(cache=True)

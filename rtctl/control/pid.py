@@ -23,17 +23,25 @@ from numba import njit
 
 from rtctl.control.base import Controller, all_finite
 from rtctl.model.errors import ConfigError
+from rtctl.model.robot import MAX_TORQUE
 from rtctl.model.schema import param
 from rtctl.model.trajectory import REF_DQ, REF_Q
+
+# Any controller gain is at most this, far above a useful one (the largest tuned is ki 1e7,
+# config/tuning/pid.yaml; rtctl tune may try 3e20): times the bounded errors (<= 2e4 rad, rad/s)
+# and mass matrix (<= 1e10 kg m^2) every term stays below 1e45, so no term overflows to inf and
+# no sum of terms is inf - inf (a NaN torque); the output is then clamped to the torque limit.
+MAX_GAIN = 1e30
 
 
 @dataclass(frozen=True)
 class Params:
-    kp: tuple[float, ...] = param(doc="proportional gain per joint", unit="Nm/rad", ge=0)
-    ki: tuple[float, ...] = param(doc="integral gain per joint", unit="Nm/(rad s)", ge=0)
-    kd: tuple[float, ...] = param(doc="derivative gain per joint, on dq_d - dq", unit="Nm s/rad", ge=0)
+    kp: tuple[float, ...] = param(doc="proportional gain per joint", unit="Nm/rad", ge=0, le=MAX_GAIN)
+    ki: tuple[float, ...] = param(doc="integral gain per joint", unit="Nm/(rad s)", ge=0, le=MAX_GAIN)
+    kd: tuple[float, ...] = param(doc="derivative gain per joint, on dq_d - dq", unit="Nm s/rad", ge=0,
+                                  le=MAX_GAIN)
     integral_limit: tuple[float, ...] | None = param(
-        None, doc="bound on |Ki I| per joint; none: the joint's torque limit", unit="Nm", gt=0)
+        None, doc="bound on |Ki I| per joint; none: the joint's torque limit", unit="Nm", gt=0, le=MAX_TORQUE)
 
 
 @njit(cache=True)

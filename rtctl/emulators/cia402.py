@@ -51,9 +51,10 @@ import numpy as np
 
 from rtctl.drivers.can.cia402 import codec as co
 from rtctl.drivers.can.cia402.units import joint_scales
+from rtctl.drivers.sim.driver import MAX_SUBSTEPS
 from rtctl.emulators.bus import BusEmulator
 from rtctl.model.errors import ConfigError
-from rtctl.model.robot import Robot
+from rtctl.model.robot import MAX_ANGLE, MAX_TORQUE, Robot
 from rtctl.model.schema import param
 
 TWO_PI = 2.0 * math.pi
@@ -67,10 +68,11 @@ class InjectedFault:
     """One fault the emulator injects on its own, at a time of the plant."""
 
     kind: str = param(doc="what goes wrong", choices=FAULT_KINDS)
-    joint: int = param(1, doc="the joint whose drive misbehaves, from 1", ge=1)
-    at: float = param(0.0, doc="when, in SYNC periods since the first step of the plant", unit="s", ge=0)
-    duration: float = param(0.0, doc="drop_tpdo: how long (0: for ever)", unit="s", ge=0)
-    delay: float = param(0.0, doc="delay_tpdo: how late each TPDO is sent", unit="s", ge=0)
+    joint: int = param(1, doc="the joint whose drive misbehaves, from 1", ge=1, le=127)   # CANopen's node ids
+    # times <= 1e7 s, loop.duration's bound; a TPDO delay <= 1 s, what the emulator applies at most
+    at: float = param(0.0, doc="when, in SYNC periods since the first step of the plant", unit="s", ge=0, le=1e7)
+    duration: float = param(0.0, doc="drop_tpdo: how long (0: for ever)", unit="s", ge=0, le=1e7)
+    delay: float = param(0.0, doc="delay_tpdo: how late each TPDO is sent", unit="s", ge=0, le=1.0)
     code: int = param(co.EMCY_GENERIC, doc="emcy, fault: the EMCY error code (fault with 0: no EMCY, the "
                                            "statusword alone tells)", ge=0, le=0xFFFF)
 
@@ -80,15 +82,18 @@ class EmulatorOptions:
     """The ``emulator`` section of a ``can_servo`` run file: the drives' side, used only by ``rtctl emulate``."""
 
     rated_torque: tuple[float, ...] = param((), doc="rated torque 0x6076 per drive; empty: the robot's "
-                                                    "torque limits", unit="Nm", gt=0)
+                                                    "torque limits", unit="Nm", gt=0, le=MAX_TORQUE)
     max_torque_permille: int = param(1000, doc="the drives' own torque limit 0x6072 at power-on", ge=0, le=65535)
     command_timeout: float = param(0.05, doc="a drive zeroes its torque when no RPDO came for this long "
-                                             "(counted in SYNC periods)", unit="s", gt=0)
+                                             "(counted in SYNC periods)", unit="s", gt=0,
+                                   le=60.0)   # a dead master; counted in periods (1e308 overflowed the count)
+    # <= 1 s, the longest period: the emulator caps it at one period (1e308 overflowed the rounding)
     command_latency: float = param(0.0, doc="for RPDOs that act on arrival: plant time from SYNC to the "
                                             "command taking over (rounded to substeps); fixed, so that runs on "
-                                            "the simulated clock are reproducible", unit="s", ge=0)
-    substeps: int = param(10, doc="pymunk steps per SYNC period", ge=1)
-    initial_q: tuple[float, ...] = param((), doc="initial joint angles; empty: all zero", unit="rad")
+                                            "the simulated clock are reproducible", unit="s", ge=0, le=1.0)
+    substeps: int = param(10, doc="pymunk steps per SYNC period", ge=1, le=MAX_SUBSTEPS)
+    initial_q: tuple[float, ...] = param((), doc="initial joint angles; empty: all zero", unit="rad",
+                                         ge=-MAX_ANGLE, le=MAX_ANGLE)
     faults: tuple[InjectedFault, ...] = param((), doc="faults injected on schedule")
 
 

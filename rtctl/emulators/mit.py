@@ -43,9 +43,10 @@ import numpy as np
 
 from rtctl.drivers.can.mit import codec as mit
 from rtctl.drivers.can.mit.master import joint_setup
+from rtctl.drivers.sim.driver import MAX_SUBSTEPS
 from rtctl.emulators.bus import BusEmulator
 from rtctl.model.errors import ConfigError
-from rtctl.model.robot import Robot
+from rtctl.model.robot import MAX_ANGLE, Robot
 from rtctl.model.schema import param
 
 TWO_PI = 2.0 * math.pi
@@ -57,9 +58,10 @@ class MitInjectedFault:
     """One fault the emulator injects on its own, at a time of the plant."""
 
     kind: str = param(doc="what goes wrong", choices=FAULT_KINDS)
-    joint: int = param(1, doc="the joint whose motor misbehaves, from 1", ge=1)
-    at: float = param(0.0, doc="when, in plant time since the first step", unit="s", ge=0)
-    duration: float = param(0.0, doc="how long, in plant time (0: for ever)", unit="s", ge=0)
+    joint: int = param(1, doc="the joint whose motor misbehaves, from 1", ge=1, le=255)   # the motors' CAN ids
+    # times <= 1e7 s, loop.duration's bound
+    at: float = param(0.0, doc="when, in plant time since the first step", unit="s", ge=0, le=1e7)
+    duration: float = param(0.0, doc="how long, in plant time (0: for ever)", unit="s", ge=0, le=1e7)
 
 
 @dataclass(frozen=True)
@@ -67,9 +69,11 @@ class MitEmulatorOptions:
     """The ``emulator`` section of a ``mit_servo`` run file: the motors' side, used only by ``rtctl emulate``."""
 
     command_timeout: float = param(0.05, doc="a motor without a command for this long (wall clock) holds "
-                                             "zero torque", unit="s", gt=0)
-    substeps: int = param(10, doc="pymunk steps per period", ge=1)
-    initial_q: tuple[float, ...] = param((), doc="initial joint angles; empty: all zero", unit="rad")
+                                             "zero torque", unit="s", gt=0,
+                                   le=60.0)   # a minute without commands is a dead master, not a slow one
+    substeps: int = param(10, doc="pymunk steps per period", ge=1, le=MAX_SUBSTEPS)
+    initial_q: tuple[float, ...] = param((), doc="initial joint angles; empty: all zero", unit="rad",
+                                         ge=-MAX_ANGLE, le=MAX_ANGLE)
     faults: tuple[MitInjectedFault, ...] = param((), doc="faults injected on schedule")
 
 

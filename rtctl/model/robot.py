@@ -12,29 +12,47 @@ import numpy as np
 
 from rtctl.model.schema import param
 
+# Upper bounds of the arm's numbers.  Why: the dynamics multiply up to four of them
+# (m l^2 dq^2, I ddq) and the simulators integrate the products every substep; within these
+# bounds every product stays below 1e30, far from float overflow (1.8e308), and each bound is
+# beyond any arm rtctl drives (arm A: 0.45 m, 24 kg, 150 Nm).
+MAX_LENGTH = 100.0       # m
+MAX_MASS = 1e6           # kg, kg m^2
+MAX_TORQUE = 1e6         # Nm, Nm s/rad
+MAX_ANGLE = 100.0        # rad, 16 turns: a joint limit or a reference beyond is a typo
+MAX_SPEED = 1e4          # rad/s, 95,000 rpm
+MAX_COUNTS = 2 ** 32     # counts/rev: a 32-bit position register holds one revolution at most
+MAX_JOINTS = 32          # the dynamics form and solve an n x n mass matrix every tick (O(n^3))
+
 
 @dataclass(frozen=True)
 class Link:
-    length: float = param(doc="joint axis to next joint axis", unit="m", gt=0)
-    com: float = param(doc="joint axis to the link's centre of mass", unit="m", ge=0)
-    mass: float = param(doc="link mass", unit="kg", gt=0)
-    inertia: float = param(doc="moment of inertia about the centre of mass", unit="kg m^2", ge=0)
-    torque_limit: float = param(doc="drive's peak torque; commands are clamped here", unit="Nm", gt=0)
-    encoder_counts: int = param(doc="encoder counts per revolution", ge=1)
-    viscous: float = param(0.0, doc="viscous friction coefficient fv", unit="Nm s/rad", ge=0)
-    coulomb: float = param(0.0, doc="Coulomb friction level fc (sticks below it)", unit="Nm", ge=0)
+    length: float = param(doc="joint axis to next joint axis", unit="m", gt=0, le=MAX_LENGTH)
+    com: float = param(doc="joint axis to the link's centre of mass", unit="m", ge=0, le=MAX_LENGTH)
+    mass: float = param(doc="link mass", unit="kg", gt=0, le=MAX_MASS)
+    inertia: float = param(doc="moment of inertia about the centre of mass", unit="kg m^2", ge=0, le=MAX_MASS)
+    torque_limit: float = param(doc="drive's peak torque; commands are clamped here", unit="Nm", gt=0,
+                                le=MAX_TORQUE)
+    encoder_counts: int = param(doc="encoder counts per revolution", ge=1, le=MAX_COUNTS)
+    viscous: float = param(0.0, doc="viscous friction coefficient fv", unit="Nm s/rad", ge=0, le=MAX_TORQUE)
+    coulomb: float = param(0.0, doc="Coulomb friction level fc (sticks below it)", unit="Nm", ge=0,
+                           le=MAX_TORQUE)
     name: str = param("", doc="joint name for logs and telemetry")
-    q_min: float | None = param(None, doc="lowest allowed joint angle (a watchdog faults below it)", unit="rad")
-    q_max: float | None = param(None, doc="highest allowed joint angle (a watchdog faults above it)", unit="rad")
-    dq_max: float | None = param(None, doc="highest allowed joint speed |dq|", unit="rad/s", gt=0)
+    q_min: float | None = param(None, doc="lowest allowed joint angle (a watchdog faults below it)", unit="rad",
+                                ge=-MAX_ANGLE, le=MAX_ANGLE)
+    q_max: float | None = param(None, doc="highest allowed joint angle (a watchdog faults above it); "
+                                          "above q_min", unit="rad", ge=-MAX_ANGLE, le=MAX_ANGLE,
+                                gt_field="q_min")
+    dq_max: float | None = param(None, doc="highest allowed joint speed |dq|", unit="rad/s", gt=0, le=MAX_SPEED)
 
 
 @dataclass(frozen=True)
 class Robot:
     name: str = param(doc="robot name")
-    links: tuple[Link, ...] = param(doc="links from the base outwards", min_len=1)
-    gravity: float = param(9.81, doc="gravitational acceleration, acting downwards", unit="m/s^2", ge=0)
-    payload: float = param(0.0, doc="point mass at the tip of the last link", unit="kg", ge=0)
+    links: tuple[Link, ...] = param(doc="links from the base outwards", min_len=1, max_len=MAX_JOINTS)
+    gravity: float = param(9.81, doc="gravitational acceleration, acting downwards", unit="m/s^2", ge=0,
+                           le=100.0)   # 10 g: a centrifuge, not an arm
+    payload: float = param(0.0, doc="point mass at the tip of the last link", unit="kg", ge=0, le=MAX_MASS)
 
     @property
     def n_joints(self) -> int:

@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from rtctl.model.errors import ConfigError, TrajectoryError
+from rtctl.model.robot import MAX_ANGLE
 from rtctl.model.schema import param
 
 REF_Q, REF_DQ, REF_DDQ, REF_AHEAD = 0, 1, 2, 3
@@ -83,10 +84,12 @@ def _paper_fill(b, c, d, w, t, t_ahead, out):
 @dataclass(frozen=True)
 class PaperJoint:
     """One joint of the paper's reference  (b + c sin(omega t)) (1 - exp(d t^3))."""
-    b: float = param(doc="angle the joint oscillates about once started", unit="rad")
-    c: float = param(doc="amplitude of the sine", unit="rad")
-    d: float = param(doc="start-up rate; <= 0, else exp(d t^3) blows up", unit="1/s^3", le=0)
-    omega: float = param(doc="angular frequency of the sine", unit="rad/s")
+    b: float = param(doc="angle the joint oscillates about once started", unit="rad", ge=-MAX_ANGLE, le=MAX_ANGLE)
+    c: float = param(doc="amplitude of the sine", unit="rad", ge=-MAX_ANGLE, le=MAX_ANGLE)
+    # >= -1e6: a 10 ms start-up, and ddq's d^2 t^4 term stays finite (|d| of 1e154 and more overflows it)
+    d: float = param(doc="start-up rate; <= 0, else exp(d t^3) blows up", unit="1/s^3", ge=-1e6, le=0)
+    # |omega| <= 1e4: below the Nyquist rate of the shortest period (1e-4 s: 31,416 rad/s)
+    omega: float = param(doc="angular frequency of the sine", unit="rad/s", ge=-1e4, le=1e4)
 
 
 PAPER_JOINTS = (
@@ -135,7 +138,8 @@ def _setpoint_fill(q, out):
 class SetpointTrajectory:
     """A constant target: q_d = q, dq_d = ddq_d = 0 (a step from wherever the arm is)."""
     type: str = param("setpoint", doc="trajectory type")
-    q: tuple[float, ...] = param(doc="target angle per joint, base outwards", unit="rad", min_len=1)
+    q: tuple[float, ...] = param(doc="target angle per joint, base outwards", unit="rad", min_len=1,
+                                 ge=-MAX_ANGLE, le=MAX_ANGLE)
     per_joint: ClassVar[tuple[str, ...]] = ("q",)
 
     def build(self, n_joints: int, period: float) -> Trajectory:
@@ -321,9 +325,13 @@ class TableReference(Trajectory):
     def __init__(self, cfg: TableTrajectory, n_joints: int, period: float):
         super().__init__(cfg, n_joints, period)
         self._t, self._q = load_table(cfg.file, n_joints)
-        self._m = clamped_moments(self._t, self._q)
+        self._m: np.ndarray | None = None   # the spline's moments: solved at the first evaluation
 
     def evaluate(self, k: int, out: np.ndarray) -> None:
+        if self._m is None:
+            # not at build: the solve is a kernel, and rtctl check builds the trajectory but must
+            # compile nothing; the loop's warm-up evaluates tick 0, so no tick pays for it
+            self._m = clamped_moments(self._t, self._q)
         t, t_ahead = self._times(k)
         _table_fill(self._t, self._q, self._m, t, t_ahead, out)
 

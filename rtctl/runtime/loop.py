@@ -7,8 +7,9 @@ Every tick k, in this order:
   4. compute the torque command (the controller);
   5. check both (the watchdogs: a driver fault, a stale timestamp, joint and
      speed limits, the tracking error, a non-finite or long-saturated
-     command, a non-finite controller state), then write the command (the
-     driver clamps it to the drives' limits) unless a check tripped;
+     command, a non-finite controller state), and the telemetry writer's
+     flag (a write that failed, e.g. a full disk), then write the command
+     (the driver clamps it to the drives' limits) unless a check tripped;
   6. copy the tick into the running statistics and the timing histograms;
   7. check the deadline (overruns; an overrun fault cuts the torque at the
      end of the late tick);
@@ -22,6 +23,18 @@ loop stops the arm, by the one state machine below:
     RUNNING --stop request--> RAMPING      to zero over ramp_time, the loop
     RAMPING --ramp done--> STOPPED         running; then torque off
     RAMPING --driver fault--> STOPPED      (a second fault cuts the torque at once)
+    RAMPING --2nd stop request--> STOPPED  (so does a second SIGTERM or SIGINT: STO)
+
+A failed telemetry write is a fault like the others (``telemetry_failed``:
+STO or SS1 as configured); during a stop already under way it is latched
+only, the ramp goes on.  A stop requested before tick 0's command (e.g. a
+SIGTERM during the warm-up, once the drives are enabled) has nothing to ramp
+down: it cuts the torque in tick 0.
+
+The ramp always ends: it lasts ``ramp_ticks`` periods of the loop's clock
+(real time with --realtime, where periods missed while ramping count, so at
+most ramp_time of wall time; simulated time otherwise), and ramp_ticks is at
+most MAX_RAMP_TICKS, whatever ramp_time / period would make it.
 
 Row k of the telemetry holds the measurement read at the start of tick k and
 the torque applied from then until tick k+1, with the tick's timing and
@@ -39,14 +52,43 @@ from numba import njit
 from rtctl.control.base import Controller
 from rtctl.drivers.base import Driver, Measurement
 from rtctl.model.trajectory import REF_WIDTH, Trajectory
+from rtctl.runtime.states import RAMPING, RUNNING, STOPPED
 from rtctl.runtime.stats import TrackingStats
 from rtctl.runtime.telemetry import JOINT_FIELDS, TelemetryWriter
 from rtctl.runtime.timing import TickTiming
 from rtctl.runtime.watchdogs import REASONS, Fault, Watchdogs
 
-RUNNING, RAMPING, STOPPED = 0, 1, 2
-STATE_NAMES = ("running", "ramping", "stopped")
 EXTRA_COLUMNS = ("wake_us", "compute_us", "state", "fault")   # fault: 0, or 1 + index in REASONS
+# How the torque came off (LoopResult and the summary's safe_stop.action; None: the run completed):
+# sto at once, ss1 ramped to zero, ss1_cut a ramp cut short (a driver fault, a second stop request).
+ACTIONS = ("sto", "ss1", "ss1_cut")
+
+# A stop must end in bounded time whatever ramp_time / period comes to (a period of 1e-9 s made a 0.2 s
+# ramp 2e8 ticks, hours of computation in simulated time).  20 000 ticks is 2 s at the shortest period
+# the config takes (0.1 ms) and under a second of computation in simulated time (analytic plant); from
+# 3 ms up, the config's own bound on ramp_time (60 s) comes first.  A longer ramp asked for is steeper
+# (the runner says so at the start).
+MAX_RAMP_TICKS = 20_000
+
+
+def ramp_length(ramp_time: float, period: float) -> int:
+    """The SS1 ramp in ticks: ``ramp_time`` (s, >= 0) over ``period`` (s, > 0), rounded, at most
+    :data:`MAX_RAMP_TICKS`."""
+    return int(round(min(ramp_time / period, MAX_RAMP_TICKS)))
+
+
+class StopRequests:
+    """Stop requests, counted; calling it adds one, so it can be a signal handler (any thread may call it).
+
+    The loop reads ``count`` every tick: the first request asks for a controlled stop (SS1), a second
+    one, while the torque ramps down, cuts it at once (STO).
+    """
+
+    def __init__(self):
+        self.count = 0
+
+    def __call__(self, *_) -> None:
+        self.count += 1
 
 
 def column_index(columns: list[str], n_joints: int) -> np.ndarray:
@@ -84,24 +126,29 @@ class LoopResult:
     fault: Fault | None        # the latched fault, None for a clean run or a requested stop
     stop: Fault | None         # what ended the run early: the fault, or the stop request
     first_tick_at: float       # perf_counter() when tick 0 started
+    action: str | None = None  # how the torque came off (ACTIONS), None if the run completed
+    ramp_ticks: int = 0        # ticks spent ramping down
 
 
 class Loop:
     """Runs ``driver`` under ``controller`` along ``trajectory``.
 
-    ``ramp_ticks`` is the SS1 ramp length; ``fault_ramps`` says whether a
-    fault ramps (SS1) or cuts the torque at once (STO).  A stop request
-    (:meth:`request_stop`, e.g. from a signal handler) always ramps.
+    ``ramp_ticks`` is the SS1 ramp length (at most MAX_RAMP_TICKS are
+    used); ``fault_ramps`` says whether a fault ramps (SS1) or cuts the
+    torque at once (STO).  A stop request (``requests``, e.g. counted by a
+    signal handler, or :meth:`request_stop`) ramps; a second one cuts.
     """
 
     def __init__(self, driver: Driver, controller: Controller, trajectory: Trajectory,
                  watchdogs: Watchdogs, clock, stats: TrackingStats,
-                 telemetry: TelemetryWriter | None = None, ramp_ticks: int = 0, fault_ramps: bool = False):
+                 telemetry: TelemetryWriter | None = None, ramp_ticks: int = 0, fault_ramps: bool = False,
+                 requests: StopRequests | None = None):
         n = driver.n_joints
         self.driver, self.controller, self.trajectory = driver, controller, trajectory
         self.watchdogs, self.clock, self.stats, self.telemetry = watchdogs, clock, stats, telemetry
         self.period = clock.period
-        self.ramp_ticks, self.fault_ramps = ramp_ticks, fault_ramps
+        self.ramp_ticks, self.fault_ramps = min(ramp_ticks, MAX_RAMP_TICKS), fault_ramps
+        self.requests = StopRequests() if requests is None else requests
         self.meas = Measurement(n)
         self.ref = np.zeros((n, REF_WIDTH))
         self.tau_cmd = np.zeros(n)
@@ -111,15 +158,18 @@ class Loop:
         self.cols = column_index(telemetry.columns, n) if telemetry else None
         self.first_extra = telemetry.columns.index(EXTRA_COLUMNS[0]) if telemetry else 0
         self.state = RUNNING
-        self.ramp_left = 0
+        self.ramp_end = -1      # the tick whose command is zero; set by the ramp's first tick
+        self.ramped = 0
+        self.action: str | None = None
+        self.telemetry_lost = False
         self.fault: Fault | None = None
         self.stop: Fault | None = None
-        self.stop_requested = False
         self.ticks = 0          # read by the supervisor thread: the loop's heartbeat
 
     def request_stop(self) -> None:
-        """Ask for a controlled stop (SS1) at the next tick; safe from a signal handler."""
-        self.stop_requested = True
+        """Ask for a controlled stop (SS1) at the next tick; a second request cuts the torque (STO).
+        Safe from a signal handler and from another thread."""
+        self.requests()
 
     def warmup(self) -> None:
         """Compile the tick's kernels on scratch data, so that tick 0 compiles nothing."""
@@ -159,7 +209,8 @@ class Loop:
             self._record(k, clock.latency * 1e6, (end - start) * 1e6)
             self.ticks += 1
             k += 1
-        return LoopResult(ticks=self.ticks, fault=self.fault, stop=self.stop, first_tick_at=first)
+        return LoopResult(ticks=self.ticks, fault=self.fault, stop=self.stop, first_tick_at=first,
+                          action=self.action, ramp_ticks=self.ramped)
 
     def tick(self, k: int) -> None:
         """Steps 2-6 of tick k (module doc); :meth:`run` adds the clock, the deadline and the record."""
@@ -170,24 +221,52 @@ class Loop:
         if self.state == RUNNING:
             self.controller.step(meas.q, meas.dq, ref, tau_cmd)
             self._on_fault(wd.check_tick(k, t, meas, ref, tau_cmd, self.controller, driver))
-        if self.state == RUNNING and self.stop_requested:
-            self._begin_stop(Fault("stop_requested", k, t, "controlled stop (SS1) on request"), ramp=True)
+        if self.telemetry is not None and self.telemetry.failed and not self.telemetry_lost:
+            self._telemetry_failed(k, t)
+        if self.state == RUNNING and self.requests.count:
+            self._stop_on_request(k, t)
         if self.state == RUNNING:
             driver.write(tau_cmd)
         elif self.state == RAMPING:
             self._ramp_tick(k, t)
         self.stats.accumulate(k, ref, meas, tau_cmd, driver.applied)
 
+    def _telemetry_failed(self, k: int, t: float) -> None:
+        """The writer thread could not write (a full disk): a fault of its own, stopped as configured."""
+        self.telemetry_lost = True
+        fault = Fault("telemetry_failed", k, t, str(self.telemetry.error))
+        self.telemetry.take_error()           # reported here, as the fault: close() does not raise it again
+        if self.state == RUNNING:
+            self._on_fault(fault)
+        else:                                 # a stop is under way already: the record is lost, the ramp goes on
+            self._latch(fault)
+
+    def _stop_on_request(self, k: int, t: float) -> None:
+        if self.ticks == 0:                   # before tick 0's write: nothing was commanded to ramp down from
+            self._begin_stop(Fault("stop_requested", k, t, "stop requested before the first command: torque "
+                                   "off (STO)"), ramp=False)
+        elif self.requests.count == 1:
+            self._begin_stop(Fault("stop_requested", k, t, "controlled stop (SS1) on request"), ramp=True)
+        else:                                 # two requests before a tick saw the first: as a second one
+            self._begin_stop(Fault("stop_requested", k, t, "second stop request: torque off at once (STO)"),
+                             ramp=False)
+
     def _ramp_tick(self, k: int, t: float) -> None:
         if self.driver.fault is not None:         # a fault while ramping: torque off at once
             self._latch(Fault("driver_fault", k, t, self.driver.fault))
-            self._cut()
+            self._cut("ss1_cut")
             return
-        self.ramp_left -= 1
-        _ramp(self.ramp_from, self.ramp_left / self.ramp_ticks, self.tau_cmd)
+        if self.requests.count >= 2:              # asked twice (SIGTERM, SIGINT): the operator wants it off now
+            self._cut("ss1_cut")
+            return
+        if self.ramp_end < 0:
+            self.ramp_end = k + self.ramp_ticks - 1
+        left = max(self.ramp_end - k, 0)          # by the clock's tick number: missed periods count
+        _ramp(self.ramp_from, left / self.ramp_ticks, self.tau_cmd)
         self.driver.write(self.tau_cmd)
-        if self.ramp_left <= 0:
-            self._cut()
+        self.ramped += 1
+        if left == 0:
+            self._cut("ss1")
 
     def _on_fault(self, fault: Fault | None) -> None:
         if fault is not None:
@@ -202,16 +281,17 @@ class Loop:
         self.stop = self.stop or why
         if ramp and self.ramp_ticks > 0 and self.driver.state == "enabled":
             self.ramp_from[:] = self.driver.command   # the last torque written, already clamped
-            self.ramp_left = self.ramp_ticks
+            self.ramp_end = -1
             self.state = RAMPING
         else:
-            self._cut()
+            self._cut("sto")
 
-    def _cut(self) -> None:
-        """STO: torque off now; the drives are disabled.  (``tau_cmd`` keeps what the
-        controller asked for in this tick, for the record.)"""
+    def _cut(self, action: str) -> None:
+        """STO: torque off now; the drives are disabled.  ``action`` (ACTIONS) says how it came to this.
+        (``tau_cmd`` keeps what the controller asked for in this tick, for the record.)"""
         self.driver.disable()
         self.state = STOPPED
+        self.action = action
 
     def _record(self, k: int, wake_us: float, compute_us: float) -> None:
         tel = self.telemetry

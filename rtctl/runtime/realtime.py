@@ -25,13 +25,15 @@ SWITCH_INTERVAL = 0.0005   # s; CPython's default 5 ms is two periods
 class RealtimeConfig:
     sched_fifo: bool = param(True, doc="run the loop thread under SCHED_FIFO")
     priority: int = param(80, doc="SCHED_FIFO priority (1-99; cyclictest's default is 80)", ge=1, le=99)
-    cpus: tuple[int, ...] = param((), doc="CPUs the process may run on; empty: leave as is")
+    # 0 .. 8191: Linux's largest NR_CPUS (and 2^62 made sched_setaffinity raise OverflowError)
+    cpus: tuple[int, ...] = param((), doc="CPUs the process may run on; empty: leave as is", ge=0, le=8191)
     mlockall: bool = param(True, doc="lock current and future memory, so no page fault stalls a tick")
     gc: str = param("freeze", doc="garbage collector while the loop runs: freeze (move every object to a "
                                   "permanent generation, then disable), disable, or normal",
                     choices=("freeze", "disable", "normal"))
     spin_margin_us: float = param(0.0, doc="sleep until this long before a deadline, then spin to it "
-                                           "(trades a core for wake-up latency); 0: sleep only", unit="us", ge=0)
+                                           "(trades a core for wake-up latency); 0: sleep only", unit="us", ge=0,
+                                   le=1e6)   # the longest period (1 s): more spins every period anyway
 
 
 @dataclass(frozen=True)

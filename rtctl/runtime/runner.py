@@ -4,6 +4,40 @@ The run's life: build (validate everything, construct driver, controller,
 trajectory) -> warm up (compile every kernel, so no compilation happens
 inside the loop) -> open and enable the drives -> loop -> disable and close
 the drives, flush the telemetry, whatever happened in between.
+
+The signal policy of a run.  ``rtctl run`` installs it first thing and keeps
+it to its exit; :func:`execute`, called in the main thread without one (rtctl
+compare, tune, the tests), installs it while the drives are open:
+
+- SIGTERM (systemd's stop, ``kill``), SIGINT (Ctrl-C) and SIGHUP are a stop
+  request, exit 0.  In the loop: the controlled stop (SS1, the torque ramps
+  down over safe_stop.ramp_time, a bounded number of ticks, then the drives
+  are disabled); a second request while the torque ramps down cuts it at
+  once (STO).  Before the loop: the set-up stops where it is (a warm-up
+  compile is abandoned at once) and no drive is enabled; once the drives
+  are enabled, tick 0 cuts the torque (nothing was commanded yet).
+- SIGHUP stops rather than reloads: a daemon has no terminal, so a hangup
+  comes from the terminal or ssh session that ran ``rtctl run`` closing,
+  and then nobody is watching the arm, or from someone who sent it on
+  purpose; and rtctl has nothing to reload (a new config needs the drives
+  set up again: restart the unit).
+- SIGUSR1, SIGUSR2: ignored (the live state is on the status socket,
+  ``rtctl status``); their default would kill the process with the torque on.
+- SIGTSTP (Ctrl-Z), SIGTTIN, SIGTTOU: ignored; a stopped process would leave
+  the drives holding its last command with no loop behind it.
+- SIGPIPE: ignored by Python; a write to a stdout or stderr nobody reads
+  fails with EPIPE, and :func:`emit` then drops that stream's output: the
+  run goes on.  (Telemetry into a pipe whose reader left is the fault
+  telemetry_failed, as a full disk is.)
+- SIGQUIT (Ctrl-\\) and SIGABRT (systemd's watchdog kill): Python's default,
+  a core dump, kept on purpose: they ask for the core of a process that is
+  hung or being debugged (a hung loop could not run a handler anyway); the
+  drives then stop as for SIGKILL.
+- SIGKILL (and SIGSTOP) cannot be caught: the drives stop on their own
+  command time-out (docs/can.md: a CiA 402 drive zeroes its torque without
+  an RPDO for command_timeout and faults without the master's heartbeat;
+  the simulated plant ends with the process), and the telemetry keeps every
+  row written.
 """
 from __future__ import annotations
 
@@ -13,25 +47,28 @@ import signal
 import sys
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, replace
 
 from rtctl.control import controller_class
 from rtctl.control.base import Controller
 from rtctl.drivers import driver_class
 from rtctl.drivers.base import Driver
-from rtctl.model.errors import ConfigError
+from rtctl.model.errors import ConfigError, RtctlError
 from rtctl.model.trajectory import Trajectory, build_trajectory
 from rtctl.runtime import weights
 from rtctl.runtime.clock import RealtimeClock, SimulatedClock
 from rtctl.runtime.config import RunConfig
-from rtctl.runtime.loop import EXTRA_COLUMNS, Loop
+from rtctl.runtime.loop import EXTRA_COLUMNS, MAX_RAMP_TICKS, Loop, LoopResult, StopRequests, ramp_length
 from rtctl.runtime.notify import Notifier
 from rtctl.runtime.realtime import RealtimeSetup
 from rtctl.runtime.stats import TrackingStats
 from rtctl.runtime.supervisor import Supervisor
 from rtctl.runtime.telemetry import TelemetryWriter, columns_for
-from rtctl.runtime.watchdogs import Watchdogs
+from rtctl.runtime.watchdogs import Fault, Watchdogs
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+IGNORED_SIGNALS = (signal.SIGUSR1, signal.SIGUSR2, signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU)
 
 
 @dataclass
@@ -69,17 +106,75 @@ def build(cfg: RunConfig) -> Parts:
     return Parts(cfg, driver, controller, trajectory, watchdogs, n_ticks)
 
 
+def emit(text: str, stream=None) -> None:
+    """Print ``text`` to ``stream`` (default stderr) and flush.  A reader that has gone (EPIPE:
+    ``rtctl run | head``, a closed terminal) does not end the run: the stream is pointed at
+    /dev/null and its later output dropped."""
+    stream = sys.stderr if stream is None else stream
+    try:
+        print(text, file=stream, flush=True)
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), stream.fileno())
+
+
 def _log(message: str) -> None:
-    print(f"rtctl: {message}", file=sys.stderr, flush=True)
+    emit(f"rtctl: {message}")
+
+
+class StoppedDuringSetUp(BaseException):
+    """A stop request ended the run before its first tick.  A BaseException, as KeyboardInterrupt is:
+    it may be raised inside a compile, where an ``except Exception`` must not swallow it."""
+
+
+class StopSignals:
+    """The stop requests of one run, as the signal handler (:meth:`handle`) counts them.
+
+    ``requests`` goes to the loop, which reads it every tick.  Before the loop,
+    :meth:`checkpoint` and :meth:`abortable` end the set-up on a request by raising
+    :class:`StoppedDuringSetUp`, which :func:`execute` turns into a run of no tick.
+    """
+
+    def __init__(self):
+        self.requests = StopRequests()
+        self._abortable = False
+
+    def handle(self, signum, frame) -> None:
+        self.requests()
+        if self._abortable:         # in a warm-up compile, which may take seconds: end it now, once
+            self._abortable = False
+            raise StoppedDuringSetUp(signal.Signals(signum).name)
+
+    def checkpoint(self) -> None:
+        """Raises StoppedDuringSetUp if a stop was requested so far."""
+        if self.requests.count:
+            raise StoppedDuringSetUp("stop requested")
+
+    @contextmanager
+    def abortable(self):
+        """A step that opens nothing (a compile): a request ends it at once instead of at its end."""
+        self.checkpoint()
+        self._abortable = True
+        try:
+            yield
+        finally:
+            self._abortable = False
+
+
+def install_signals(stop: StopSignals) -> dict:
+    """Install the run's signal policy (module doc); returns the handlers it replaced.  Main thread only."""
+    previous = {sig: signal.signal(sig, stop.handle) for sig in STOP_SIGNALS}
+    previous.update({sig: signal.signal(sig, signal.SIG_IGN) for sig in IGNORED_SIGNALS})
+    return previous
 
 
 @contextmanager
-def _stop_on_signals(loop: Loop):
-    """SIGTERM and SIGINT ask the loop for a controlled stop (SS1) instead of killing it."""
+def signal_policy(stop: StopSignals):
+    """The run's signal policy while the block runs (nothing outside the main thread, where Python
+    cannot install handlers), the previous handlers afterwards."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {sig: signal.signal(sig, lambda *_: loop.request_stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    previous = install_signals(stop)
     try:
         yield
     finally:
@@ -88,23 +183,34 @@ def _stop_on_signals(loop: Loop):
 
 
 def execute(parts: Parts, started: float | None = None, load_weights: str | None = None,
-            save_weights: str | None = None, log=_log) -> dict:
+            save_weights: str | None = None, log=_log, stop: StopSignals | None = None) -> dict:
     """Run the built parts; return the run summary (see README, --summary-json).
 
     ``load_weights`` starts the controller from a saved memory (a warm start);
-    ``save_weights`` stores its memory at the end of the run.  Whatever
-    happens, the drives are disabled, the threads stopped and the telemetry
-    flushed.
+    ``save_weights`` stores its memory at the end of the run (checked for
+    writability first: ConfigError before anything is enabled; after a fault
+    a failure to save is logged as a warning and the fault stays the
+    outcome).  ``stop``: the run's stop requests, whose handlers the caller
+    installed first thing (:func:`install_signals`: rtctl run); without it,
+    :func:`signal_policy` holds while the drives are open only, as a caller
+    such as rtctl compare keeps Python's own reactions around its runs.
+    Whatever happens, the drives are disabled, the threads stopped and the
+    telemetry flushed; a telemetry write that failed is the fault
+    ``telemetry_failed``.
     """
+    own_signals = stop is None
+    stop = StopSignals() if own_signals else stop
+    if save_weights:
+        weights.check_save_path(save_weights)
     started = time.perf_counter() if started is None else started
     cfg, driver, controller = parts.cfg, parts.driver, parts.controller
     period, realtime = cfg.loop.period, cfg.loop.clock == "realtime"
+    if cfg.safe_stop.ramp_time / period > MAX_RAMP_TICKS:
+        log(f"safe_stop.ramp_time {cfg.safe_stop.ramp_time:g} s is more than {MAX_RAMP_TICKS} ticks of "
+            f"{period:g} s: the SS1 ramp takes {MAX_RAMP_TICKS} ticks ({MAX_RAMP_TICKS * period:g} s)")
     notifier = Notifier.from_environment()
     notifier.status("warming up: compiling kernels")
-    controller.warmup()
-    if load_weights:
-        weights.load_weights(load_weights, controller)
-    telemetry = supervisor = setup = loop = None
+    telemetry = supervisor = setup = loop = result = lost = None
     grants = []
     try:
         if cfg.telemetry.path:
@@ -114,14 +220,19 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
         clock = RealtimeClock(period, cfg.realtime.spin_margin_us * 1e-6) if realtime else SimulatedClock(period)
         loop = Loop(driver, controller, parts.trajectory, parts.watchdogs, clock,
                     TrackingStats(driver.torque_limit, period, parts.n_ticks), telemetry,
-                    ramp_ticks=int(round(cfg.safe_stop.ramp_time / period)),
-                    fault_ramps=cfg.safe_stop.on_fault == "ss1")
-        loop.warmup()
+                    ramp_ticks=ramp_length(cfg.safe_stop.ramp_time, period),
+                    fault_ramps=cfg.safe_stop.on_fault == "ss1", requests=stop.requests)
+        with stop.abortable():
+            controller.warmup()
+            if load_weights:
+                weights.load_weights(load_weights, controller)
+            loop.warmup()
         if realtime:
             supervisor = Supervisor(loop, notifier, log, os.path.expandvars(cfg.status.socket))
             supervisor.start()
             setup = RealtimeSetup(cfg.realtime)
-        with driver, _stop_on_signals(loop):
+        with driver, signal_policy(stop) if own_signals else nullcontext():
+            stop.checkpoint()           # the last moment a request leaves every drive as it was
             driver.enable()
             if setup is not None:
                 # the loop thread takes SCHED_FIFO; the helpers that share its GIL run just below it
@@ -130,20 +241,66 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
                     log(str(grant))
             notifier.ready(f"running {cfg.name or cfg.controller.name} on {cfg.robot.name}")
             result = loop.run(parts.n_ticks)
+    except StoppedDuringSetUp:
+        result = LoopResult(ticks=0, fault=None, first_tick_at=time.perf_counter(),
+                            stop=Fault("stop_requested", 0, 0.0, "stop requested during set-up: no drive "
+                                                                 "was enabled"))
+        loop.stop = result.stop
     finally:
         driver.close()
         if setup is not None:
             setup.exit()
         if supervisor is not None:
             supervisor.stop()
-        stop = loop.stop.reason if loop is not None and loop.stop else "run complete"
-        notifier.stopping(f"stopped: {stop}")
+        why = loop.stop.reason if loop is not None and loop.stop else "run complete"
+        notifier.stopping(f"stopped: {why}")
         notifier.close()
-        if telemetry is not None:
-            telemetry.close()
+        lost = _close_telemetry(telemetry)
+        if lost is not None and result is None:
+            log(f"warning: {lost}")     # an error is on its way out: it is what the run ends with
+    if lost is not None:
+        result = _telemetry_lost_at_close(result, lost, period, log)
     if save_weights:
-        weights.save_weights(save_weights, controller)
+        _save_weights(save_weights, controller, result, log)
     return _summary(parts, result, loop, started, load_weights, grants)
+
+
+def _close_telemetry(telemetry: TelemetryWriter | None) -> RtctlError | None:
+    """Flush and close; the write error the loop did not see (the last rows, written by close), or None."""
+    if telemetry is None:
+        return None
+    try:
+        telemetry.close()
+    except RtctlError as exc:
+        return exc
+    return None
+
+
+def _telemetry_lost_at_close(result: LoopResult, lost: RtctlError, period: float, log) -> LoopResult:
+    """The last rows could not be written: the fault telemetry_failed, latched after the arm stopped."""
+    if result.fault is not None:
+        log(f"warning: {lost}")
+        return result
+    k = max(result.ticks - 1, 0)
+    return replace(result, fault=Fault("telemetry_failed", k, k * period, str(lost)))
+
+
+def _save_weights(path: str, controller: Controller, result: LoopResult, log) -> None:
+    """Save the weights learned; after a fault a failure is a warning, so that the fault stays the
+    run's outcome (exit 1, its line last); with no tick run there is nothing learned to save."""
+    if result.ticks == 0:
+        log(f"warning: {path}: weights not saved: no tick ran")
+        return
+    try:
+        weights.save_weights(path, controller)
+    except RtctlError as exc:
+        if result.fault is None:
+            raise
+        log(f"warning: {exc}")
+    except OSError as exc:
+        if result.fault is None:
+            raise
+        log(f"warning: {path}: weights not saved: {exc.strerror or exc}")
 
 
 def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, grants) -> dict:
@@ -154,6 +311,7 @@ def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, gra
         "period_s": period,
         "faults": [result.fault.as_dict()] if result.fault else [],
         "stop": result.stop.as_dict() if result.stop else None,
+        "safe_stop": {"action": result.action, "ramp_ticks": result.ramp_ticks},
         "warnings": [w.as_dict() for w in parts.watchdogs.warnings],
         "warning_count": parts.watchdogs.warning_count,
         "overruns": parts.watchdogs.overruns,

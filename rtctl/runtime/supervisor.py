@@ -8,7 +8,9 @@ that is shorter) it reads the loop's counters (never waits for it), and:
   - sets the one-line systemd STATUS about once a second;
   - logs overruns at most once a second (every overrun is counted by the
     watchdogs; only the log is rate-limited);
-  - answers ``rtctl status`` on its socket.
+  - answers ``rtctl status`` on its socket: at most a few connections per
+    poll, one snapshot per poll for all of them, never waiting for a client
+    (rtctl.runtime.status), so that no client can cost the loop its deadline.
 It is started before the loop thread raises its own scheduling class, and
 then set just below it (see rtctl.runtime.realtime: a thread sharing the loop's GIL
 must not be preempted by ordinary processes).
@@ -18,7 +20,7 @@ from __future__ import annotations
 import threading
 import time
 
-from rtctl.runtime.loop import RUNNING, STATE_NAMES
+from rtctl.runtime.states import RUNNING, STATE_NAMES
 from rtctl.runtime.status import StatusServer, snapshot
 
 
@@ -31,6 +33,8 @@ class Supervisor:
         ping = notifier.watchdog_interval if notifier.watchdog_enabled else None
         self.interval = interval or min(0.25, ping / 2 if ping else 0.25)
         self.clock = clock
+        # a refused path (another daemon's socket, a file) is a ConfigError here; the runner makes the
+        # supervisor before it enables any drive
         self.server = StatusServer(status_path) if status_path else None
         self.started_at = clock()
         self._last_ticks = -1

@@ -3,9 +3,16 @@
 The tick never touches the file (no I/O in the loop).  It fills row
 ``writer.row`` of the preallocated ``writer.block`` and calls
 :meth:`TelemetryWriter.advance`; full blocks go through a queue to a thread
-that formats each one as CSV text and writes it with one write and one
-flush, so a crash or SIGKILL leaves every flushed row on disk and only the
-last line possibly incomplete.  :func:`read_telemetry` drops such a line.
+that formats each one as CSV text and writes it straight to the file (no
+buffer in between), so a crash or SIGKILL leaves every written row on disk
+and only the last line possibly incomplete.  :func:`read_telemetry` drops
+such a line.
+
+A write that fails (a full disk: ENOSPC; a pipe whose reader left: EPIPE)
+is cut back to the last complete block, so the file holds complete lines
+only, and sets :attr:`TelemetryWriter.failed`, a flag the control loop reads
+every tick (no lock, no allocation) and turns into the fault
+``telemetry_failed``; the rows after it are discarded.
 
 Columns are grouped per joint (everything about joint 1, then joint 2, ...),
 so a joint's columns sit side by side and the index of a quantity is
@@ -21,6 +28,7 @@ torque applied after the limits.
 from __future__ import annotations
 
 import collections
+import errno
 import os
 import queue
 import threading
@@ -58,8 +66,11 @@ def joint_column(i: int, field: int) -> int:
 class TelemetryConfig:
     path: str = param("", doc="CSV file written during the run; $VARS and strftime fields (%Y%m%d-%H%M%S) "
                               "are expanded; empty: no telemetry")
+    # le: three blocks are preallocated (locked in RAM under realtime.mlockall) and the writer holds a
+    # block's CSV text twice while it joins it, ~1 kB a row for 2 joints: 100 000 rows is some 15 MB a
+    # block and 100 MB at the writer's peak (more joints, more), and already one write per 250 s at 2.5 ms.
     chunk_rows: int = param(400, doc="rows per block handed to the writer thread "
-                                     "(400 at 2.5 ms = one write per second)", ge=1)
+                                     "(400 at 2.5 ms = one write per second)", ge=1, le=100_000)
     fsync: bool = param(False, doc="fsync after every block, so rows survive a power cut too")
 
 
@@ -87,8 +98,10 @@ class TelemetryWriter:
     when a full block is handed off.
 
     Raises RtctlError (one line, naming the path) when the file cannot be
-    opened or written; a write error in the thread is raised by the next
-    :meth:`advance` or :meth:`close`, once, and later rows are discarded.
+    opened or its header written.  A write error in the thread never reaches
+    the tick: it sets ``failed`` (then ``error``, the RtctlError), the file is
+    cut back to its last complete line, later rows are discarded, and
+    :meth:`close` raises the error unless :meth:`take_error` took it first.
     """
 
     def __init__(self, path, columns, chunk_rows: int = 400, *, fsync: bool = False,
@@ -102,12 +115,14 @@ class TelemetryWriter:
         self.extra_blocks = 0
         self.rows_written = 0
         self._shape = (chunk_rows, len(self.columns))
+        self._size = 0              # bytes of complete lines in the file: where a failed write is cut back to
         self._file = self._open()
         self.block = np.zeros(self._shape)
         self._free = collections.deque(np.zeros(self._shape) for _ in range(pool_blocks - 1))
         self._full: queue.SimpleQueue = queue.SimpleQueue()
         self._error: RtctlError | None = None
         self._error_reported = False
+        self.failed = False         # set once by the thread after a failed write; read by the loop every tick
         self._closed = False
         # daemon: a run that dies without close() must still exit; use `with`.
         self.thread = threading.Thread(target=self._drain, name="telemetry", daemon=True)
@@ -115,24 +130,24 @@ class TelemetryWriter:
 
     def _open(self):
         try:
-            f = open(self.path, "wb")
+            # unbuffered: a failed write leaves no bytes behind in a buffer that a later flush or close
+            # would append after the file has been cut back to complete lines
+            f = open(self.path, "wb", buffering=0)
         except OSError as e:
             raise RtctlError(f"cannot open telemetry file {self.path}: {e.strerror or e}") from None
         try:
-            f.write((",".join(self.columns) + "\n").encode("utf-8"))
-            f.flush()
+            self._size = _write_all(f, (",".join(self.columns) + "\n").encode("utf-8"))
         except OSError as e:
             _close_quietly(f)
             raise RtctlError(f"cannot write telemetry file {self.path}: {e.strerror or e}") from None
         return f
 
     def advance(self) -> None:
-        """Commit the current row; hands the block to the writer thread when it is full."""
+        """Commit the current row; hands the block to the writer thread when it is full.  Never raises:
+        a failed write shows as ``failed``."""
         self.row += 1
         if self.row == self._shape[0]:
             self._hand_off()
-        if self._error is not None:
-            self._report_error()
 
     def _hand_off(self) -> None:
         self._full.put((self.block, self.row))
@@ -169,10 +184,22 @@ class TelemetryWriter:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @property
+    def error(self) -> RtctlError | None:
+        """The failed write (one line naming the path and the OS's reason), or None."""
+        return self._error
+
+    def take_error(self) -> RtctlError | None:
+        """The write error, once (None before ``failed`` or after it was taken): whoever takes it
+        reports it (the loop latches it as a fault), so :meth:`close` does not raise it again."""
+        if self._error is None or self._error_reported:
+            return None
+        self._error_reported = True
+        return self._error
+
     def _report_error(self) -> None:
-        if not self._error_reported:
-            self._error_reported = True
-            raise self._error
+        if (error := self.take_error()) is not None:
+            raise error
 
     # --- the writer thread ---------------------------------------------------
 
@@ -185,22 +212,42 @@ class TelemetryWriter:
 
     def _write(self, rows: np.ndarray) -> None:
         try:
-            self._file.write(_format_rows(rows))
-            self._file.flush()
+            written = _write_all(self._file, _format_rows(rows))
             if self.fsync:
                 os.fsync(self._file.fileno())
         except OSError as e:
+            self._cut_back()
             self._set_error(e)
             return
+        self._size += written
         self.rows_written += rows.shape[0]
+
+    def _cut_back(self) -> None:
+        """Drop the part of a block a failed write left (a full disk takes what fits, then refuses)."""
+        try:
+            os.ftruncate(self._file.fileno(), self._size)
+        except OSError:
+            pass        # a pipe or a device cannot be cut back; read_telemetry drops a partial last line
 
     def _set_error(self, e: OSError) -> None:
         if self._error is None:
             self._error = RtctlError(f"writing telemetry file {self.path} failed: {e.strerror or e}")
+            self.failed = True      # after _error: whoever sees the flag finds the error set
+
+
+def _write_all(f, data: bytes) -> int:
+    """Write all of ``data`` to the unbuffered file ``f`` (a raw write may take part of it); its length."""
+    view = memoryview(data)
+    while view:
+        n = f.write(view)
+        if not n:           # None: it would block; 0: nothing taken.  Neither happens on a blocking file
+            raise OSError(errno.EIO, "the write took no bytes")
+        view = view[n:]
+    return len(data)
 
 
 def _close_quietly(f) -> None:
-    """Close a file whose last flush failed; closing flushes again and would fail the same way."""
+    """Close a file whose last write failed, ignoring a second failure."""
     try:
         f.close()
     except OSError:

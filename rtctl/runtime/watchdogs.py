@@ -4,15 +4,44 @@ Each check is cheap and allocation-free on a healthy tick.  A check that
 trips returns a Fault (built only then); the loop latches the first one and
 performs the safe stop.  Nothing here clears a fault.
 
-Checks: deadline overruns (a leaky counter, +1 per overrun and -1 per good
-tick, and a limit of consecutive overruns), torque saturation held for too
-long (a warning or a fault, by config), non-finite torque commands, a
-controller whose internal state went non-finite, joint angles and speeds
-outside the robot's limits, a tracking error above its bound, a measurement
-whose timestamp stopped advancing, and a driver fault.
+Checks: deadlines (below), torque saturation held for too long (a warning
+or a fault, by config), non-finite torque commands, a controller whose
+internal state went non-finite, joint angles and speeds outside the robot's
+limits, a tracking error above its bound, a measurement whose timestamp
+stopped advancing, and a driver fault.
+
+Deadlines, on the realtime clock only (simulated time is never late).  What a
+late tick costs the arm: the drives hold the last command until the next one
+arrives, or until their own command time-out runs out (CiA 402: a real
+drive's heartbeat consumer 0x1016 / abort connection option 0x6007, the
+emulator's ``command_timeout``; MIT motors: their CAN time-out).  So one
+wake-up 10 ms late is a command held for 10 ms, not a lost arm, and is no
+fault; two things are:
+
+- a gap: no command written for longer than ``watchdogs.max_command_gap``
+  seconds.  The default, 0.05 s, is the emulated drives' command time-out,
+  and short enough that a gap plus one of our 20 ms heartbeat periods stays
+  under the 100 ms heartbeat consumer time we give CiA 402 drives
+  (``driver.drive_heartbeat_timeout_ms``): beyond it the drives have let go
+  of the arm, or are about to.  Counted on the loop's schedule, (skipped
+  periods + 1) periods between two ticks' commands, so to within one
+  period; at least one period, so that a loop slower than the gap faults on
+  any skipped period.
+- sustained overload: a leaky counter, +1 for each tick that ended after its
+  deadline or came after skipped periods (however many), -1 for each on-time
+  tick, that faults at ``watchdogs.overrun_threshold``: more late ticks than
+  on-time ones, for long enough.
+
+Both are an ``overrun`` fault.  ``watchdogs.max_consecutive_overruns`` is
+deprecated (0, off, by default): a run file that still sets it keeps the rule
+it had, that many periods in a row late or skipped fault (a late tick and
+each skipped period count one), in place of ``max_command_gap``.
+``overruns`` (the status socket's and the summary's count) counts late ticks
+plus skipped periods, as it always did.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +51,7 @@ from rtctl.model.errors import ConfigError
 from rtctl.runtime.config import WatchdogConfig
 
 REASONS = ("overrun", "saturation", "nonfinite_torque", "nonfinite_state", "joint_limit", "speed_limit",
-           "tracking_error", "stale_measurement", "driver_fault", "stop_requested")
+           "tracking_error", "stale_measurement", "driver_fault", "stop_requested", "telemetry_failed")
 
 
 @dataclass(frozen=True)
@@ -93,8 +122,9 @@ class Watchdogs:
         self.stale = 0
         self.sat_ticks = np.zeros(self.limit.shape[0], dtype=np.int64)
         self.sat_limit_ticks = max(1, int(round(cfg.saturation_time / period)))
+        self.gap_periods = command_gap_periods(cfg.max_command_gap, period)
         self.overrun_level = 0
-        self.overruns_in_row = 0
+        self.overruns_in_row = 0      # only for the deprecated max_consecutive_overruns
         self.overruns = 0
         self.warnings: list[Fault] = []   # the first MAX_WARNINGS_KEPT; warning_count counts all
         self.warning_count = 0
@@ -152,17 +182,48 @@ class Watchdogs:
                      f"{self.e_max[i]:g}", j)
 
     def check_deadline(self, k: int, t: float, late: bool, missed: int) -> Fault | None:
-        """Checks after the tick: was it late, and were whole periods missed?"""
-        count = int(late) + missed       # this tick, if late, and the periods skipped before it
-        if count == 0:
-            self.overruns_in_row = 0
+        """Checks after tick k wrote its command: ``late``, it ended after its deadline; ``missed``,
+        whole periods skipped before it.  An ``overrun`` Fault (module doc), or None."""
+        self.overruns += int(late) + missed
+        if self.cfg.max_consecutive_overruns:
+            fault = self._periods_in_row(k, t, late, missed)
+        else:
+            fault = self._command_gap(k, t, missed)
+        return fault or self._leaky_count(k, t, late or missed > 0)
+
+    def _command_gap(self, k: int, t: float, missed: int) -> Fault | None:
+        if missed < self.gap_periods:            # missed + 1 periods since the last command: within the gap
+            return None
+        return Fault("overrun", k, t, f"no command for {(missed + 1) * self.period * 1e3:.1f} ms "
+                     f"({missed} periods skipped), longer than watchdogs.max_command_gap "
+                     f"{self.cfg.max_command_gap:g} s")
+
+    def _leaky_count(self, k: int, t: float, troubled: bool) -> Fault | None:
+        if not troubled:
             self.overrun_level = max(0, self.overrun_level - 1)
             return None
-        self.overruns += count
-        self.overruns_in_row += count
-        self.overrun_level += count
-        if self.overruns_in_row >= self.cfg.max_consecutive_overruns:
-            return Fault("overrun", k, t, f"{self.overruns_in_row} deadlines missed in a row")
+        self.overrun_level += 1
         if self.overrun_level >= self.cfg.overrun_threshold:
-            return Fault("overrun", k, t, f"leaky overrun counter reached {self.overrun_level}")
+            return Fault("overrun", k, t, f"leaky overrun counter reached {self.overrun_level}: late ticks "
+                         f"outnumber on-time ones (watchdogs.overrun_threshold)")
         return None
+
+    def _periods_in_row(self, k: int, t: float, late: bool, missed: int) -> Fault | None:
+        """The deprecated rule of ``max_consecutive_overruns``, as it was."""
+        count = int(late) + missed
+        if count == 0:
+            self.overruns_in_row = 0
+            return None
+        self.overruns_in_row += count
+        if self.overruns_in_row >= self.cfg.max_consecutive_overruns:
+            return Fault("overrun", k, t, f"{self.overruns_in_row} deadlines missed in a row "
+                         f"(watchdogs.max_consecutive_overruns, deprecated)")
+        return None
+
+
+def command_gap_periods(max_command_gap: float, period: float) -> float:
+    """How many periods (>= 1, or inf) may pass between two commands: ``max_command_gap`` (s, > 0,
+    inf for no limit) over ``period`` (s, > 0), rounded down."""
+    if math.isinf(max_command_gap):
+        return math.inf
+    return max(1, math.floor(max_command_gap / period + 1e-9))   # 0.3 / 0.1 is 2.999..: meant as 3

@@ -58,7 +58,7 @@ from rtctl.drivers.can.cia402 import codec as co
 from rtctl.drivers.can.cia402.setup import DriveSetup
 from rtctl.drivers.can.cia402.units import joint_scales
 from rtctl.model.errors import DriverError
-from rtctl.model.robot import Robot
+from rtctl.model.robot import MAX_COUNTS, Robot
 from rtctl.model.schema import param
 
 
@@ -71,27 +71,35 @@ class CanServoOptions:
     nodes: tuple[int, ...] = param(doc="CANopen node id of each joint's drive", ge=1, le=127, min_len=1)
     master_node: int = param(127, doc="our node id: the id of our heartbeat, which the drives watch", ge=1, le=127)
     counts_per_rev: tuple[float, ...] = param((), doc="encoder counts per joint revolution; empty: the "
-                                                      "robot's encoder_counts", gt=0)
+                                                      "robot's encoder_counts", gt=0, le=MAX_COUNTS)
+    # <= 1e10: counts/s of the finest encoder (2^32 counts/rev) are 6.8e8 per rad/s
     velocity_per_rad_s: tuple[float, ...] = param((), doc="drive velocity units (0x606C) per rad/s; empty: "
-                                                          "counts/s", gt=0)
+                                                          "counts/s", gt=0, le=1e10)
     direction: tuple[int, ...] = param((), doc="+1 or -1 per joint: the drive's positive direction against "
                                                "the joint's; empty: all +1", choices=(1, -1))
-    zero_offset: tuple[int, ...] = param((), doc="position counts at q = 0 per joint; empty: all 0")
+    # within int32: the position actual value 0x6064 is an INTEGER32
+    zero_offset: tuple[int, ...] = param((), doc="position counts at q = 0 per joint; empty: all 0",
+                                         ge=-2 ** 31, le=2 ** 31 - 1)
     heartbeat_ms: int = param(20, doc="the drives' heartbeat producer time 0x1017", unit="ms", ge=1, le=65535)
-    heartbeat_timeout: float = param(0.1, doc="a drive whose last heartbeat is older faults", unit="s", gt=0)
+    # Set-up waits and time-outs <= 600 s: a drive silent for 10 minutes is not coming, and
+    # Python's waits refuse far longer ones (OverflowError); deadlines within a cycle <= 1 s,
+    # the longest period.
+    heartbeat_timeout: float = param(0.1, doc="a drive whose last heartbeat is older faults", unit="s", gt=0,
+                                     le=600.0)
     master_heartbeat_ms: int = param(20, doc="our heartbeat producer time", unit="ms", ge=1, le=65535)
     drive_heartbeat_timeout_ms: int = param(100, doc="consumer time 0x1016:1 the drives watch our heartbeat "
                                                      "with (0: off)", unit="ms", ge=0, le=65535)
     command_timing: str = param("next_sync", doc="on_arrival: RPDO transmission type 255, the drives act on "
                                                   "a command when it arrives; next_sync: type 1, they act on it at "
                                                   "the next SYNC (one tick later)", choices=("on_arrival", "next_sync"))
-    tpdo_deadline: float = param(0.002, doc="how long after SYNC every TPDO must be in", unit="s", gt=0)
+    tpdo_deadline: float = param(0.002, doc="how long after SYNC every TPDO must be in", unit="s", gt=0, le=1.0)
     tpdo_miss_limit: int = param(1, doc="cycles in a row a drive's TPDO may miss its deadline before it "
                                         "faults", ge=1)
-    sdo_timeout: float = param(0.3, doc="SDO reply time-out at set-up", unit="s", gt=0)
-    boot_timeout: float = param(5.0, doc="how long to wait for each drive's first SDO reply", unit="s", gt=0)
+    sdo_timeout: float = param(0.3, doc="SDO reply time-out at set-up", unit="s", gt=0, le=600.0)
+    boot_timeout: float = param(5.0, doc="how long to wait for each drive's first SDO reply", unit="s", gt=0,
+                                le=600.0)
     enable_timeout: float = param(1.0, doc="time for the power state machine to reach Operation enabled",
-                                  unit="s", gt=0)
+                                  unit="s", gt=0, le=600.0)
     fault_reset: bool = param(False, doc="reset drives found in Fault at enable (an explicit request)")
     bus_error_limit: int = param(10, doc="leaky count of error frames (+1 each, -1 per clean cycle) "
                                          "that faults", ge=1)

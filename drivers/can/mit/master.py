@@ -54,7 +54,7 @@ from rtctl.drivers.base import Measurement
 from rtctl.drivers.can.bus import CyclicCanDriver
 from rtctl.drivers.can.mit import codec as mit
 from rtctl.model.errors import ConfigError, DriverError
-from rtctl.model.robot import Robot
+from rtctl.model.robot import MAX_ANGLE, MAX_SPEED, MAX_TORQUE, Robot
 from rtctl.model.schema import param
 
 
@@ -67,20 +67,23 @@ class MitServoOptions:
     motors: tuple[int, ...] = param(doc="CAN id of each joint's motor (its driver id)", ge=1, le=255, min_len=1)
     master_id: int = param(0, doc="CAN id the motors reply on", ge=0, le=0x7FF)
     p_max: tuple[float, ...] = param((12.5,), doc="position range +-p_max of each joint's motor model (one "
-                                               "value: every joint)", unit="rad", gt=0)
+                                               "value: every joint)", unit="rad", gt=0, le=MAX_ANGLE)
     v_max: tuple[float, ...] = param((50.0,), doc="velocity range +-v_max per joint (one value: every joint)",
-                                     unit="rad/s", gt=0)
+                                     unit="rad/s", gt=0, le=MAX_SPEED)
     t_max: tuple[float, ...] = param((), doc="torque range +-t_max per joint (one value: every joint); "
-                                             "empty: the robot's torque limits", unit="Nm", gt=0)
+                                             "empty: the robot's torque limits", unit="Nm", gt=0, le=MAX_TORQUE)
     direction: tuple[int, ...] = param((), doc="+1 or -1 per joint: the motor's positive direction against "
                                                "the joint's; empty: all +1", choices=(1, -1))
-    zero_offset: tuple[float, ...] = param((), doc="motor position at q = 0 per joint; empty: all 0", unit="rad")
+    zero_offset: tuple[float, ...] = param((), doc="motor position at q = 0 per joint; empty: all 0", unit="rad",
+                                           ge=-MAX_ANGLE, le=MAX_ANGLE)
+    # a deadline within a tick <= 1 s, the longest period; open's wait <= 600 s: a motor silent for
+    # 10 minutes is not coming, and Python's waits refuse far longer ones (OverflowError)
     reply_deadline: float = param(0.002, doc="how long after the commands every reply must be in", unit="s",
-                                  gt=0)
+                                  gt=0, le=1.0)
     miss_limit: int = param(1, doc="ticks in a row a motor's reply may miss its deadline before it faults",
                             ge=1)
     open_timeout: float = param(2.0, doc="how long open waits for every motor to answer enter motor mode",
-                                unit="s", gt=0)
+                                unit="s", gt=0, le=600.0)
 
 
 def joint_setup(robot: Robot, options: MitServoOptions):

@@ -85,16 +85,21 @@ class DNBS(Controller):
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore w1, P1, w2, P2 of every joint (and m1, m2, each network's last
-        r and saturation, zero if absent); ConfigError on a missing key, a wrong
-        shape, or weights of another term set (E1, E2, if saved)."""
+        r and saturation, zero if absent); ConfigError on a missing key, a value that
+        is not a finite number, a wrong shape, or weights of another term set (E1, E2,
+        if saved).  Nothing is changed unless every key passes."""
         current = self.state_dict()
-        defaults = {key: np.zeros(2) if ".m" in key else value for key, value in current.items()
-                    if ".m" in key or ".E" in key}
+        defaults = {key: np.zeros(2) if ".m" in key else current[key] for key in self.optional_state()}
         state = defaults | dict(state)
         for key, here in current.items():
             if key not in state:
                 raise ConfigError(f"dnbs state: {key} missing")
-            value = np.asarray(state[key], dtype=float)
+            value = np.asarray(state[key])
+            if value.dtype.kind not in "fiu":
+                raise ConfigError(f"dnbs state: {key} holds {value.dtype} values, expected numbers")
+            value = value.astype(float)
+            if not np.isfinite(value).all():
+                raise ConfigError(f"dnbs state: {key} holds NaN or infinite values")
             if value.shape != here.shape:
                 raise ConfigError(f"dnbs state: {key} has shape {value.shape}, expected {here.shape}")
             if ".E" in key and not np.array_equal(value, here):
@@ -106,6 +111,10 @@ class DNBS(Controller):
                 bank.W[i, :n] = state[f"joint{i}.w{tag}"]
                 bank.P[i, :n, :n] = state[f"joint{i}.P{tag}"]
                 bank.hyper[i, HYPER_LAST:] = state[f"joint{i}.m{tag}"]
+
+    def optional_state(self) -> frozenset[str]:
+        """m1, m2 (zero if absent) and E1, E2 (then taken to be this profile's terms): older files lack them."""
+        return frozenset(key for key in self.state_dict() if ".m" in key or ".E" in key)
 
     def start_warm(self) -> None:
         """With ``warm_start: terms``, restart the constant nodes of the restored memory."""
