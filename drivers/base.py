@@ -70,13 +70,15 @@ class Driver(ABC):
 
     # -- lifecycle -----------------------------------------------------
     def open(self) -> None:
-        """Open the hardware and compile the clamp kernel, so that the first tick compiles nothing
-        (here, not in ``__init__``: ``rtctl check`` builds a driver and must compile nothing).
-        Raises DriverError if the driver is already open; what the backend raises passes through."""
+        """Compile the clamp kernel, then open the hardware, so that the first tick compiles nothing
+        (here, not in ``__init__``: ``rtctl check`` builds a driver and must compile nothing; and
+        before ``_open``: once the drives are open their command time-outs run, and a compile
+        there took them past a MIT motor's).  Raises DriverError if the driver is already open;
+        what the backend raises passes through."""
         if self.state != "closed":
             raise DriverError(f"{type(self).__name__}.open(): driver is already {self.state}")
-        self._open()
         _clamp(self.command, self.torque_limit, self.command)
+        self._open()
         self.state = "opened"
 
     def enable(self) -> None:

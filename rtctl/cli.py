@@ -282,7 +282,7 @@ def cmd_check(args) -> int:
     path, cfg = _load(args)
     parts = runner.build(cfg)
     if cfg.driver.name in EMULATORS:       # the emulated drives' section, which rtctl run leaves out
-        emulator_options(path, args.overrides, cfg.driver.name)
+        emulator_options(path, args.overrides, cfg.driver.name, cfg.robot.n_joints)
     print(f"{path}: ok ({cfg.robot.name}, {parts.cfg.robot.n_joints} joints, {cfg.driver.name} backend, "
           f"{cfg.controller.name} controller, {cfg.trajectory.name} trajectory, "
           f"{'until stopped' if parts.n_ticks is None else f'{parts.n_ticks} ticks'} at {cfg.loop.period * 1e3:g} ms)")

@@ -509,3 +509,8 @@ def test_keys_of_an_unknown_section_is_one_line_and_exit_2():
 def test_check_validates_the_emulator_section_of_a_can_run_file():
     result = rtctl("check", str(CONFIG / "can_udp.yaml"), "--set", "emulator.faults=[{kind: melt}]")
     assert_one_line_error(result, "emulator.faults[0].kind", "melt")
+
+
+def test_check_refuses_a_scheduled_fault_on_a_joint_the_robot_does_not_have():
+    result = rtctl("check", str(CONFIG / "can_udp.yaml"), "--set", "emulator.faults=[{kind: emcy, joint: 3}]")
+    assert_one_line_error(result, "emulator.faults[0].joint: 3, the robot has 2 joints")

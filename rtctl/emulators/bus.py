@@ -22,7 +22,15 @@ import numpy as np
 from rtctl.drivers.can.bus import open_bus
 from rtctl.drivers.sim.driver import initial_vector
 from rtctl.drivers.sim.pymunk_arm import PymunkArm, PymunkPlantOptions
+from rtctl.model.errors import ConfigError
 from rtctl.model.robot import Robot
+
+
+def check_fault_joints(faults, n_joints: int) -> None:
+    """ConfigError naming the entry if a scheduled fault names a joint the robot does not have."""
+    for k, fault in enumerate(faults):
+        if fault.joint > n_joints:
+            raise ConfigError(f"emulator.faults[{k}].joint: {fault.joint}, the robot has {n_joints} joints")
 
 
 class BusEmulator:

@@ -52,7 +52,7 @@ import numpy as np
 from rtctl.drivers.can.cia402 import codec as co
 from rtctl.drivers.can.cia402.units import joint_scales
 from rtctl.drivers.sim.driver import MAX_SUBSTEPS
-from rtctl.emulators.bus import BusEmulator
+from rtctl.emulators.bus import BusEmulator, check_fault_joints
 from rtctl.model.errors import ConfigError
 from rtctl.model.robot import MAX_ANGLE, MAX_TORQUE, Robot
 from rtctl.model.schema import param
@@ -453,6 +453,7 @@ class DriveEmulator(BusEmulator):
         super().__init__(robot, period, options.substeps, options.initial_q, drive_options.bus, bus)
         self.runs = 0                                 # runs ended (every drive NMT-stopped)
         self._schedule = sorted(options.faults, key=lambda f: f.at)
+        check_fault_joints(options.faults, n)
         self._drop_until: dict[int, float] = {}      # node -> step time until which its TPDOs are dropped
         self._delay: dict[int, float] = {}           # node -> s added before its TPDOs
         self._silent: set[int] = set()               # nodes gone bus-off

@@ -44,7 +44,7 @@ import numpy as np
 from rtctl.drivers.can.mit import codec as mit
 from rtctl.drivers.can.mit.master import joint_setup
 from rtctl.drivers.sim.driver import MAX_SUBSTEPS
-from rtctl.emulators.bus import BusEmulator
+from rtctl.emulators.bus import BusEmulator, check_fault_joints
 from rtctl.model.errors import ConfigError
 from rtctl.model.robot import MAX_ANGLE, Robot
 from rtctl.model.schema import param
@@ -144,6 +144,7 @@ class MitEmulator(BusEmulator):
         super().__init__(robot, period, options.substeps, options.initial_q, drive_options.bus, bus)
         self.runs = 0
         self._schedule = sorted(options.faults, key=lambda f: f.at)
+        check_fault_joints(options.faults, n)
         self._faults: dict[int, tuple[str, float]] = {}   # motor id -> (kind, until plant time)
         self._sampled = False
         self.trace: list | None = None                # set to [] to record the exact q after every step

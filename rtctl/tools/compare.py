@@ -9,12 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
-
 from rtctl.control import CONTROLLERS, controller_class
 from rtctl.model.errors import ConfigError
 from rtctl.runtime import runner
-from rtctl.runtime.config import load_run
+from rtctl.runtime.config import Source, load_run, read_yaml
 
 
 def default_profiles(run_file: Path, robot_name: str) -> list[Path]:
@@ -52,7 +50,7 @@ def compare(run_file: Path, overrides: list[str], profiles: list[Path] | None = 
 
 def load_cases(path: Path) -> dict[str, list[str]]:
     """A cases file: name -> list of --set overrides; section files relative to the cases file."""
-    tree = yaml.safe_load(Path(path).read_text()) if Path(path).is_file() else None
+    tree = read_yaml(Path(path), (), Source())   # bounded like a run file: size, depth, aliases, tags
     if not isinstance(tree, dict):
         raise ConfigError(f"{path}: a cases file must be a mapping of case name to a list of key=value")
     cases = {}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 
+from rtctl.emulators.bus import check_fault_joints
 from rtctl.model.errors import ConfigError
 from rtctl.runtime.config import load_run, load_section
 
@@ -28,16 +29,18 @@ def emulator_class(backend: str) -> type:
     return getattr(importlib.import_module(module), cls)
 
 
-def emulator_options(path, overrides: list[str], backend: str):
+def emulator_options(path, overrides: list[str], backend: str, n_joints: int):
     """The run file's ``emulator`` section for ``backend``'s drives, validated with the file's locations."""
-    return load_section(path, overrides, "emulator", emulator_class(backend).Options)
+    options = load_section(path, overrides, "emulator", emulator_class(backend).Options)
+    check_fault_joints(options.faults, n_joints)
+    return options
 
 
 def build_emulator(path, overrides: list[str] = (), bus=None):
     """The emulator of a run file's drives (not started): the run's robot, period and driver
     section, and its ``emulator`` section."""
     cfg = load_run(path, overrides)
-    options = emulator_options(path, overrides, cfg.driver.name)
+    options = emulator_options(path, overrides, cfg.driver.name, cfg.robot.n_joints)
     return emulator_class(cfg.driver.name)(cfg.robot, cfg.loop.period, cfg.driver.params, options, bus)
 
 

@@ -207,7 +207,7 @@ def _report(out, i: int, budget: int, entry: dict, best: dict, elapsed: float) -
 
 def write_profile(result: dict, out_path: Path, command: str) -> None:
     """The base profile with the best values put in, and a header saying how it was made."""
-    tree = yaml.safe_load(Path(result["profile"]).read_text())
+    tree = read_yaml(Path(result["profile"]), (), Source())
     for key, value in result["best"]["values"].items():
         node, parts = tree, key.split(".")
         for part in parts[:-1]:
