@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from rtctl.model.errors import ConfigError
+from rtctl.runtime import runner
 from rtctl.runtime.config import load_run
 
 REPO = Path(__file__).resolve().parents[1]
@@ -177,3 +178,9 @@ def test_a_number_yaml_reads_as_text_gets_a_hint_on_how_to_write_it(tmp_path):
     msg = error_of(write_run(tmp_path, "loop:\n  duration: 2e1\n"))
     assert "loop.duration: expected a number, got str '2e1'" in msg
     assert "write 2.0e+01" in msg
+
+
+def test_a_run_shorter_than_one_period_is_refused():
+    cfg = load_run(CONFIG / "default.yaml", ["loop.duration=0.001"])
+    with pytest.raises(ConfigError, match=r"loop.duration: 0.001 s is shorter than one period \(0.0025 s\)"):
+        runner.build(cfg)

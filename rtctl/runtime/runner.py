@@ -102,7 +102,9 @@ def build(cfg: RunConfig) -> Parts:
     controller = controller_class(cfg.controller.name)(cfg.robot, cfg.controller.params, period)
     trajectory = build_trajectory(cfg.trajectory.params, cfg.robot.n_joints, period)
     watchdogs = Watchdogs(cfg.watchdogs, driver.torque_limit, period, cfg.robot.joint_limits())
-    n_ticks = None if math.isinf(cfg.loop.duration) else max(1, int(round(cfg.loop.duration / period)))
+    if cfg.loop.duration < period:
+        raise ConfigError(f"loop.duration: {cfg.loop.duration:g} s is shorter than one period ({period:g} s)")
+    n_ticks = None if math.isinf(cfg.loop.duration) else int(round(cfg.loop.duration / period))
     return Parts(cfg, driver, controller, trajectory, watchdogs, n_ticks)
 
 
