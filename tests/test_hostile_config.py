@@ -309,7 +309,7 @@ def loads_or_refuses(path: Path, overrides: list[str]) -> None:
     try:
         runner.build(cfg)
         if cfg.driver.name in EMULATORS:
-            emulator_options(path, overrides, cfg.driver.name)
+            emulator_options(path, overrides, cfg.driver.name, cfg.robot.n_joints)
     except RtctlError as exc:
         assert "\n" not in str(exc)
 
