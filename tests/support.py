@@ -11,9 +11,12 @@ from __future__ import annotations
 import dataclasses
 import ipaddress
 import socket
+import subprocess
 import sys
 import time
 from pathlib import Path
+
+import pytest
 
 from rtctl.model.robot import Robot
 from rtctl.runtime.config import load_robot
@@ -80,3 +83,11 @@ def check_local_channel(channel: str) -> None:
         raise AssertionError(
             f"udp_multicast channel {channel} would send test frames out of the network card: use an "
             f"interface-local IPv6 group (ff01::/16, e.g. {LOCAL_GROUP}) or run in a private network namespace")
+
+
+def skip_without_a_private_tmpfs(folder: Path) -> None:
+    """Mounting a tmpfs needs a private mount namespace, i.e. root or a user namespace (CI runs as root)."""
+    probe = subprocess.run(["unshare", "--mount", "--propagation", "private", "sh", "-c",
+                            f'mount -t tmpfs -o size=64k tmpfs "{folder}"'], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"cannot mount a private tmpfs here: {probe.stderr.strip()}")

@@ -16,7 +16,7 @@ from rtctl.runtime.loop import MAX_RAMP_TICKS, RUNNING, STOPPED
 from rtctl.runtime.status import query
 from rtctl.runtime.telemetry import read_telemetry
 
-from support import CONFIG, RTCTL, wait_for
+from support import CONFIG, RTCTL, skip_without_a_private_tmpfs, wait_for
 
 # A VM here can stall for 10 ms or more: the overrun policy is loosened so that these tests check the
 # reactions to signals, not the machine's latency (as tests/test_daemon.py does).
@@ -180,14 +180,6 @@ def test_sigquit_keeps_pythons_default_a_core_dump(tmp_path):
     proc.send_signal(signal.SIGQUIT)
     finish(proc)
     assert proc.returncode == -signal.SIGQUIT
-
-
-def skip_without_a_private_tmpfs(folder: Path) -> None:
-    """Mounting a tmpfs needs a private mount namespace, i.e. root or a user namespace (CI runs as root)."""
-    probe = subprocess.run(["unshare", "--mount", "--propagation", "private", "sh", "-c",
-                            f'mount -t tmpfs -o size=64k tmpfs "{folder}"'], capture_output=True, text=True)
-    if probe.returncode != 0:
-        pytest.skip(f"cannot mount a private tmpfs here: {probe.stderr.strip()}")
 
 
 def test_a_full_disk_mid_run_is_the_fault_telemetry_failed_with_the_ss1_ramp(tmp_path):

@@ -24,7 +24,7 @@ from rtctl.runtime.telemetry import (
     read_telemetry,
 )
 
-from support import wait_for
+from support import skip_without_a_private_tmpfs, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -235,14 +235,6 @@ FULL_DISK_CHILD = textwrap.dedent("""\
     writer.close()
     shutil.copy(disk + "/run.csv", out)
     """)
-
-
-def skip_without_a_private_tmpfs(folder: Path) -> None:
-    """Mounting a tmpfs needs a private mount namespace, i.e. root or a user namespace (CI runs as root)."""
-    probe = subprocess.run(["unshare", "--mount", "--propagation", "private", "sh", "-c",
-                            f'mount -t tmpfs -o size=64k tmpfs "{folder}"'], capture_output=True, text=True)
-    if probe.returncode != 0:
-        pytest.skip(f"cannot mount a private tmpfs here: {probe.stderr.strip()}")
 
 
 def test_a_full_disk_sets_failed_and_leaves_complete_lines_only(tmp_path):
