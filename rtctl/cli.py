@@ -245,21 +245,22 @@ def cmd_run(args) -> int:
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
     from rtctl.runtime.jsonfile import write_json
+    from rtctl.runtime.output import emit
     from rtctl.tools.results import format_report
     path, cfg = _load(args)
     cfg = runner.with_overrides(cfg, args.duration, args.realtime, args.telemetry)
-    runner.emit(f"rtctl run {path}", sys.stdout)      # emit: a closed stdout does not end the run
+    emit(f"rtctl run {path}", sys.stdout)      # emit: a closed stdout does not end the run
     summary = runner.execute(runner.build(cfg), started=_STARTED, load_weights=args.load_weights,
                              save_weights=args.save_weights, stop=stop)
-    runner.emit(format_report(summary), sys.stdout)
+    emit(format_report(summary), sys.stdout)
     if args.summary_json:
         write_json(args.summary_json, summary)
     if summary["faults"]:
         f = summary["faults"][0]
-        runner.emit(f"rtctl: stopped on fault: {f['reason']} at tick {f['tick']}: {f['detail']}")
+        emit(f"rtctl: stopped on fault: {f['reason']} at tick {f['tick']}: {f['detail']}")
         return EXIT_FAULT
     if summary["stop"]:
-        runner.emit(f"rtctl: stopped on request {_how_stopped(summary)}")
+        emit(f"rtctl: stopped on request {_how_stopped(summary)}")
     return EXIT_OK
 
 
@@ -351,15 +352,9 @@ def cmd_emulate(args) -> int:
 
 
 def cmd_keys(args) -> int:
-    import os
-
+    from rtctl.runtime.output import emit
     from rtctl.tools.keys import main as keys
-    try:
-        print(keys(args.section, args.json), flush=True)
-    except BrokenPipeError:
-        # the reader has read enough (rtctl keys | head): not an error; stdout to /dev/null so
-        # that the interpreter's own flush at exit does not fail as well
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    emit(keys(args.section, args.json), sys.stdout)     # rtctl keys | head: the reader has read enough
     return EXIT_OK
 
 

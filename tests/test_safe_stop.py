@@ -136,16 +136,21 @@ def at_ticks(parts, ticks, action):
     parts.trajectory.evaluate = evaluate
 
 
-def test_a_failed_telemetry_write_is_a_fault_that_cuts_the_torque(tmp_path):
-    # A pipe whose reader leaves after the header: the writer thread's next write fails (EPIPE), a real
-    # write error; the loop sees the writer's flag in a later tick and stops the arm (STO by default).
+def run_with_the_telemetry_reader_gone(tmp_path, *overrides: str):
+    """The default run on the analytic plant with its telemetry into a pipe whose reader leaves at
+    tick 1: the next write fails for real (EPIPE).  Returns (summary, parts)."""
     fifo = tmp_path / "tel.csv"
     os.mkfifo(fifo)
     reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
-    parts = runner.build(load_run(DEFAULT, ["driver.backend=analytic", f"telemetry.path={fifo}",
-                                            "telemetry.chunk_rows=1", "loop.duration=60"]))
+    parts = runner.build(load_run(DEFAULT, ["driver.backend=analytic", f"telemetry.path={fifo}", *overrides]))
     at_ticks(parts, [1], lambda: os.close(reader))
-    summary = runner.execute(parts, log=lambda message: None)
+    return runner.execute(parts, log=lambda message: None), parts
+
+
+def test_a_failed_telemetry_write_is_a_fault_that_cuts_the_torque(tmp_path):
+    # A pipe whose reader leaves after the header: the writer thread's next write fails (EPIPE), a real
+    # write error; the loop sees the writer's flag in a later tick and stops the arm (STO by default).
+    summary, parts = run_with_the_telemetry_reader_gone(tmp_path, "telemetry.chunk_rows=1", "loop.duration=60")
     fault = summary["faults"][0]
     assert fault["reason"] == "telemetry_failed" and "Broken pipe" in fault["detail"]
     assert summary["stop"]["reason"] == "telemetry_failed"
@@ -264,13 +269,7 @@ def test_after_a_fault_a_failed_save_of_the_weights_is_a_warning_and_the_fault_s
 
 def test_a_telemetry_write_that_fails_at_the_end_of_the_run_is_the_fault_telemetry_failed(tmp_path):
     # One block holds the whole run: nothing is written until close, whose write finds the reader gone.
-    fifo = tmp_path / "tel.csv"
-    os.mkfifo(fifo)
-    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
-    parts = runner.build(load_run(DEFAULT, ["driver.backend=analytic", f"telemetry.path={fifo}",
-                                            "telemetry.chunk_rows=1000", "loop.duration=2"]))
-    at_ticks(parts, [1], lambda: os.close(reader))
-    summary = runner.execute(parts, log=lambda message: None)
+    summary, _ = run_with_the_telemetry_reader_gone(tmp_path, "telemetry.chunk_rows=1000", "loop.duration=2")
     assert summary["ticks"] == 800 and summary["stop"] is None            # the run itself completed
     fault = summary["faults"][0]
     assert fault["reason"] == "telemetry_failed" and fault["tick"] == 799 and "Broken pipe" in fault["detail"]

@@ -26,7 +26,7 @@ compare, tune, the tests), installs it while the drives are open:
 - SIGTSTP (Ctrl-Z), SIGTTIN, SIGTTOU: ignored; a stopped process would leave
   the drives holding its last command with no loop behind it.
 - SIGPIPE: ignored by Python; a write to a stdout or stderr nobody reads
-  fails with EPIPE, and :func:`emit` then drops that stream's output: the
+  fails with EPIPE, and :func:`rtctl.runtime.output.emit` then drops that stream's output: the
   run goes on.  (Telemetry into a pipe whose reader left is the fault
   telemetry_failed, as a full disk is.)
 - SIGQUIT (Ctrl-\\) and SIGABRT (systemd's watchdog kill): Python's default,
@@ -44,7 +44,6 @@ from __future__ import annotations
 import math
 import os
 import signal
-import sys
 import threading
 import time
 from contextlib import contextmanager, nullcontext
@@ -61,6 +60,7 @@ from rtctl.runtime.clock import RealtimeClock, SimulatedClock
 from rtctl.runtime.config import RunConfig
 from rtctl.runtime.loop import EXTRA_COLUMNS, MAX_RAMP_TICKS, Loop, LoopResult, StopRequests, ramp_length
 from rtctl.runtime.notify import Notifier
+from rtctl.runtime.output import emit
 from rtctl.runtime.realtime import RealtimeSetup
 from rtctl.runtime.stats import TrackingStats
 from rtctl.runtime.supervisor import Supervisor
@@ -106,17 +106,6 @@ def build(cfg: RunConfig) -> Parts:
         raise ConfigError(f"loop.duration: {cfg.loop.duration:g} s is shorter than one period ({period:g} s)")
     n_ticks = None if math.isinf(cfg.loop.duration) else int(round(cfg.loop.duration / period))
     return Parts(cfg, driver, controller, trajectory, watchdogs, n_ticks)
-
-
-def emit(text: str, stream=None) -> None:
-    """Print ``text`` to ``stream`` (default stderr) and flush.  A reader that has gone (EPIPE:
-    ``rtctl run | head``, a closed terminal) does not end the run: the stream is pointed at
-    /dev/null and its later output dropped."""
-    stream = sys.stderr if stream is None else stream
-    try:
-        print(text, file=stream, flush=True)
-    except BrokenPipeError:
-        os.dup2(os.open(os.devnull, os.O_WRONLY), stream.fileno())
 
 
 def _log(message: str) -> None:
@@ -295,14 +284,11 @@ def _save_weights(path: str, controller: Controller, result: LoopResult, log) ->
         return
     try:
         weights.save_weights(path, controller)
-    except RtctlError as exc:
+    except (RtctlError, OSError) as exc:
         if result.fault is None:
             raise
-        log(f"warning: {exc}")
-    except OSError as exc:
-        if result.fault is None:
-            raise
-        log(f"warning: {path}: weights not saved: {exc.strerror or exc}")
+        why = exc if isinstance(exc, RtctlError) else f"{path}: weights not saved: {exc.strerror or exc}"
+        log(f"warning: {why}")
 
 
 def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, grants) -> dict:
