@@ -1,7 +1,11 @@
 # The paper's experiment as the robot PC's service runs it (systemd/rtctl@.service,
-# docs/install.md): real-time clock, running until stopped, telemetry and the status
-# socket in the directories systemd gives the service.  Copy it to /etc/rtctl/arm.yaml
-# and change the driver section for the real drives.
+# docs/install.md): real-time clock, running until stopped, telemetry, the status and
+# command sockets in the directories systemd gives the service.  Copy it to
+# /etc/rtctl/arm.yaml and change the driver section for the real drives.
+#
+# The service starts in hold: once the drives are enabled the arm is held where it is,
+# and nothing moves until an operator says so (`rtctl ctl arm start`, docs/operator.md).
+# So a restart after a crash or a watchdog kill never replays motion.
 name: arm
 robot: robots/arm_a.yaml
 driver:
@@ -23,9 +27,19 @@ watchdogs:
   overrun_threshold: 20
   saturation_time: 0.5
   saturation_action: fault
+  # The arm tracks the paper's trajectory within 4e-4 rad; a joint this far off its reference is
+  # not being controlled (a frozen measurement, a drive that does not follow, a collision).
+  max_tracking_error: [0.2, 0.3]
 safe_stop:
-  on_fault: sto
-  ramp_time: 0.2
+  # tracking error, joint limit, saturation: stop under feedback (SS1) rather than let the arm fall;
+  # a driver fault or an implausible measurement cuts the torque at once whatever this says
+  on_fault: ss1
+  stop_timeout: 2.0
+motion:
+  start: hold
+  max_speed: [0.5, 1.0]          # rad/s, approaches and moves
+  max_acceleration: [1.0, 2.0]   # rad/s^2
+  max_deceleration: [10.0, 20.0] # rad/s^2, the controlled stop
 realtime:
   sched_fifo: true
   priority: 80
@@ -37,3 +51,5 @@ telemetry:
   chunk_rows: 400
 status:
   socket: $RUNTIME_DIRECTORY/status.sock
+commands:
+  socket: $RUNTIME_DIRECTORY/control.sock

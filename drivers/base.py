@@ -33,7 +33,7 @@ def _clamp(tau, limit, out):
 class Measurement:
     """One timestamped reading of all joints, filled in place by :meth:`Driver.read`.
 
-    ``stamp[0]`` is the time of the reading in seconds (simulated time for
+    ``stamp[i]`` is the time of joint i's reading in seconds (simulated time for
     plants, the monotonic clock for hardware).  ``q``/``dq`` are what the
     encoders and drives report (rad, rad/s); ``q_true``/``dq_true`` are the
     plant's exact state where a simulation knows it, NaN otherwise.
@@ -42,7 +42,7 @@ class Measurement:
     __slots__ = ("stamp", "q", "dq", "q_true", "dq_true")
 
     def __init__(self, n_joints: int):
-        self.stamp = np.zeros(1)
+        self.stamp = np.zeros(n_joints)
         self.q = np.zeros(n_joints)
         self.dq = np.zeros(n_joints)
         self.q_true = np.full(n_joints, np.nan)
@@ -56,6 +56,9 @@ class Driver(ABC):
     """
 
     Options: type
+    # Whether enable() may follow disable() in one session (the loop's STOPPED -> HOLD on an operator's
+    # command), and read() works in between.  A backend whose disable tears its drives down says False.
+    reenable: bool = True
 
     def __init__(self, robot: Robot, period: float, options):
         self.robot = robot

@@ -5,8 +5,8 @@ no traceback) and an exit code that tells a supervisor (the systemd unit)
 whether retrying can help:
 
 - 0: the run completed, or stopped on request (SIGTERM, SIGINT or SIGHUP
-  ramp the torque down, SS1, then the drives are disabled; a second one cuts
-  it at once; before the first tick nothing is enabled).  The whole signal
+  stop the arm under feedback, SS1, then the drives are disabled; a second
+  one cuts the torque at once; before the first tick nothing is enabled).  The whole signal
   policy of rtctl run: :mod:`rtctl.runtime.runner`.
 - 1: a fault was latched during the run (the loop's safe stop; the reason on
   one line).  Not an exception: the run's summary carries the fault.
@@ -36,11 +36,12 @@ EXIT_OK = 0
 EXIT_FAULT = 1
 EXIT_USAGE = 2            # argparse's own code for a bad invocation
 EXIT_HARDWARE = 3
+EXIT_REFUSED = 4          # rtctl ctl: the daemon refused the command (its reason on one line)
 EXIT_INTERRUPTED = 130    # 128 + SIGINT, as a shell reports it
 
 _EXIT_CODES = """\
 exit codes:
-  0    the run completed, or stopped on request (SIGTERM, SIGINT, SIGHUP: torque ramped down)
+  0    the run completed, or stopped on request (SIGTERM, SIGINT, SIGHUP: a controlled stop)
   1    a fault latched during a run (the reason on one line)
   2    bad invocation or config (bad file, key, value; a backend's library missing)
   3    hardware unavailable: the bus cannot be opened, a drive does not answer at set-up
@@ -59,9 +60,10 @@ examples:
 
 _RUN_EXAMPLES = """\
 --duration inf (or a run file's loop.duration: .inf) runs until SIGTERM or SIGINT
-(Ctrl-C); either stops the arm under control: the torque ramps down over
-safe_stop.ramp_time (SS1), the drives are disabled, the telemetry is flushed,
-exit code 0.  A second one while the torque ramps down cuts it at once; one
+(Ctrl-C); either stops the arm under control (SS1: the reference comes to rest
+within motion.max_deceleration, the controller keeps running, the drives are
+disabled once the arm is at rest), the telemetry is flushed, exit code 0.  A
+second one during the stop cuts the torque at once; one
 during the warm-up ends the run before any drive is enabled.  SIGHUP stops
 the same way; SIGUSR1, SIGUSR2 and Ctrl-Z are ignored.
 
@@ -103,11 +105,43 @@ examples:
 
 _STATUS_EXAMPLES = """\
 The socket is the run file's status.socket; it exists only while a
---realtime run is going.
+--realtime run is going.  --watch asks again every --interval seconds
+(default 1) until Ctrl-C, clearing the screen on a terminal; a query that
+fails prints its one line, and the next one is tried all the same.
 
 examples:
   rtctl status --socket /run/rtctl/arm/status.sock    # the systemd instance rtctl@arm
   rtctl status --socket /tmp/rtctl.sock --json
+"""
+
+_CTL_EXAMPLES = """\
+NAME is the systemd instance (rtctl@NAME), whose command socket is
+/run/rtctl/NAME/control.sock; --socket PATH names another (a run file's
+commands.socket).  The commands:
+  hold              bring the reference to rest and hold the arm there
+  start             approach the configured trajectory's start, then play it
+  stop              a controlled stop (SS1), then the drives are disabled
+  move Q1 Q2 ...    approach a pose (rad, one angle per joint), then hold it
+  play FILE.yaml    approach the start of the trajectory in FILE, then play
+                    it (the file is read here, and checked by the daemon)
+  reset             clear a latched fault whose cause is gone
+  status            the live state, as rtctl status prints it (--json: raw)
+The daemon accepts a command or refuses it by its state; a refused command
+changes nothing.  An angle with an exponent and a minus sign (-1e-3) needs
+-- before the angles.  The whole reference: docs/operator.md.
+
+exit codes: 0 accepted; 4 refused by the daemon (its reason on one line);
+2 a bad command line or no answer (no socket, a timeout, an unreadable file).
+
+examples:
+  rtctl ctl arm status
+  rtctl ctl arm move 0.5 -0.3
+  rtctl ctl arm play config/trajectories/setpoint.yaml
+  rtctl ctl arm hold
+  rtctl ctl arm start
+  rtctl ctl arm stop
+  rtctl ctl arm reset
+  rtctl ctl --socket /tmp/rtctl-ctl.sock status --json
 """
 
 _EMULATE_EXAMPLES = """\
@@ -207,6 +241,18 @@ def _parser() -> argparse.ArgumentParser:
     status.add_argument("--json", action="store_true", help="print the raw JSON snapshot")
     status.add_argument("--timeout", type=float, default=2.0, metavar="S",
                         help="give up after S seconds for the whole exchange (default 2)")
+    status.add_argument("--watch", action="store_true", help="refresh until Ctrl-C")
+    status.add_argument("--interval", type=float, default=1.0, metavar="S",
+                        help="--watch: seconds between two queries (default 1, at least 0.1)")
+
+    ctl = _subparser(sub, "ctl", "send an operator command to a running daemon", _CTL_EXAMPLES)
+    ctl.usage = "rtctl ctl [-h] (NAME | --socket PATH) COMMAND [ARGS ...] [--json] [--timeout S]"
+    ctl.add_argument("words", nargs="+", metavar="NAME COMMAND ARGS",
+                     help="the instance (without --socket), the command and its arguments")
+    ctl.add_argument("--socket", metavar="PATH", help="the daemon's command socket (instead of NAME)")
+    ctl.add_argument("--json", action="store_true", help="status: print the raw JSON snapshot")
+    ctl.add_argument("--timeout", type=float, default=3.0, metavar="S",
+                     help="give up after S seconds for the whole exchange (default 3)")
 
     emulate = _subparser(sub, "emulate", "run the emulated drives of a can_servo or mit_servo run file until "
                                          "SIGTERM or SIGINT", _EMULATE_EXAMPLES)
@@ -255,8 +301,8 @@ def cmd_run(args) -> int:
     emit(format_report(summary), sys.stdout)
     if args.summary_json:
         write_json(args.summary_json, summary)
-    if summary["faults"]:
-        f = summary["faults"][0]
+    if summary["fault"]:                        # latched at the end (a fault the operator reset is in "faults")
+        f = summary["fault"]
         emit(f"rtctl: stopped on fault: {f['reason']} at tick {f['tick']}: {f['detail']}")
         return EXIT_FAULT
     if summary["stop"]:
@@ -269,11 +315,15 @@ def _how_stopped(summary: dict) -> str:
     if summary["ticks"] == 0:
         return "before the first tick (no drive was enabled)"
     at = f"at tick {summary['stop']['tick']}"
-    action, ramp = summary["safe_stop"]["action"], summary["safe_stop"]["ramp_ticks"]
+    action, ticks = summary["safe_stop"]["action"], summary["safe_stop"]["stop_ticks"]
     if action == "ss1":
-        return f"{at} (controlled stop: torque ramped down over {ramp} ticks)"
+        return f"{at} (controlled stop: at rest after {ticks} ticks, then torque off)"
+    if action == "ss1_timeout":
+        return f"{at} (controlled stop: not at rest within safe_stop.stop_timeout, torque off after {ticks} ticks)"
     if action == "ss1_cut":
-        return f"{at} (controlled stop cut short after {ramp} ticks by a second request: torque off at once)"
+        return f"{at} (controlled stop cut short after {ticks} ticks: torque off at once)"
+    if action is None:
+        return f"{at} (the drives stay enabled until the end of the run)"
     return f"{at} (torque off at once)"
 
 
@@ -284,6 +334,8 @@ def cmd_check(args) -> int:
     parts = runner.build(cfg)
     if cfg.driver.name in EMULATORS:       # the emulated drives' section, which rtctl run leaves out
         emulator_options(path, args.overrides, cfg.driver.name, cfg.robot.n_joints)
+    for warning in parts.warnings:
+        print(f"rtctl: warning: {warning}", file=sys.stderr)
     print(f"{path}: ok ({cfg.robot.name}, {parts.cfg.robot.n_joints} joints, {cfg.driver.name} backend, "
           f"{cfg.controller.name} controller, {cfg.trajectory.name} trajectory, "
           f"{'until stopped' if parts.n_ticks is None else f'{parts.n_ticks} ticks'} at {cfg.loop.period * 1e3:g} ms)")
@@ -340,9 +392,70 @@ def cmd_status(args) -> int:
     import json
 
     from rtctl.runtime.status import format_status, query
+    if args.watch:
+        return _watch_status(args)
     snapshot = query(args.socket, args.timeout)
     print(json.dumps(snapshot, indent=2) if args.json else format_status(snapshot))
     return EXIT_OK
+
+
+def _watch_status(args) -> int:
+    """rtctl status --watch: a query every --interval seconds until Ctrl-C (exit 0), or until the
+    reader of stdout goes; a failed query prints its one line and the watch goes on."""
+    import json
+    import math
+    import os
+
+    from rtctl.runtime.status import format_status, query
+    if not (math.isfinite(args.interval) and args.interval >= 0.1):
+        raise RtctlError(f"--interval must be at least 0.1 s, got {args.interval:g}")
+    clear = "\x1b[H\x1b[2J" if sys.stdout.isatty() else ""
+    due = time.monotonic()
+    try:
+        while True:
+            try:
+                snapshot = query(args.socket, args.timeout)
+                text, error = json.dumps(snapshot, indent=2) if args.json else format_status(snapshot), None
+            except RtctlError as exc:
+                text, error = "", f"rtctl: error: {exc}"
+            try:
+                print(clear + text, end="\n" if text else "", flush=True)
+            except BrokenPipeError:         # rtctl status --watch | head: the reader has read enough
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                return EXIT_OK
+            if error:
+                print(error, file=sys.stderr, flush=True)
+            due = max(due + args.interval, time.monotonic())
+            time.sleep(max(due - time.monotonic(), 0.0))
+    except KeyboardInterrupt:
+        return EXIT_OK
+
+
+def cmd_ctl(args) -> int:
+    import json
+
+    from rtctl.runtime.commands import build_request, format_reply, instance_socket, send_command
+    from rtctl.runtime.status import format_status
+    words = list(args.words)
+    if args.socket is None:
+        if len(words) < 2:
+            raise RtctlError("rtctl ctl needs NAME COMMAND (the instance rtctl@NAME), or --socket PATH COMMAND")
+        path = instance_socket(words.pop(0))
+    else:
+        path = args.socket
+    command, rest = words[0], words[1:]
+    if args.json and command != "status":
+        raise RtctlError("--json is for the status command only")
+    reply = send_command(path, build_request(command, rest), args.timeout)
+    if reply["ok"] and "status" in reply:
+        snapshot = reply["status"]
+        print(json.dumps(snapshot, indent=2) if args.json else format_status(snapshot))
+        return EXIT_OK
+    if reply["ok"]:
+        print(format_reply(reply))
+        return EXIT_OK
+    print(f"rtctl: {format_reply(reply)}", file=sys.stderr)
+    return EXIT_REFUSED
 
 
 def cmd_emulate(args) -> int:
@@ -364,7 +477,7 @@ def cmd_bench(args) -> int:
 
 
 COMMANDS = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "tune": cmd_tune, "status": cmd_status,
-            "emulate": cmd_emulate, "keys": cmd_keys, "bench": cmd_bench}
+            "ctl": cmd_ctl, "emulate": cmd_emulate, "keys": cmd_keys, "bench": cmd_bench}
 
 
 def exit_code(error: RtctlError) -> int:

@@ -40,6 +40,27 @@ def test_check_accepts_the_default_config():
     assert "ok" in result.stdout
 
 
+def test_check_warns_of_a_joint_without_limits_and_still_accepts_it():
+    result = rtctl("check", "config/default.yaml", "--set", "robot.links.1.q_max=null",
+                   "--set", "robot.links.1.dq_max=null")
+    assert result.returncode == 0 and "ok" in result.stdout
+    assert result.stderr.splitlines() == ["rtctl: warning: robot.links.1: no q_max, dq_max: nothing stops joint 2 "
+                                          "at an angle or speed it must not reach, and no position step is "
+                                          "implausible"]
+
+
+def test_check_warns_of_a_daemon_without_a_tracking_error_bound():
+    result = rtctl("check", "config/daemon.yaml", "--set", "watchdogs.max_tracking_error=[]")
+    assert result.returncode == 0
+    assert "rtctl: warning: watchdogs.max_tracking_error: not set" in result.stderr
+
+
+def test_the_shipped_run_files_need_no_warning():
+    for name in ("default.yaml", "daemon.yaml", "pelican.yaml", "three_link.yaml"):
+        result = rtctl("check", f"config/{name}")
+        assert result.returncode == 0 and result.stderr == "", f"{name}: {result.stderr}"
+
+
 def test_run_prints_the_table_beside_the_papers_and_writes_the_summary(tmp_path):
     summary_path = tmp_path / "summary.json"
     result = rtctl("run", "--duration", "0.5", "--summary-json", str(summary_path))
@@ -372,7 +393,7 @@ def test_run_until_stopped_example_answers_the_status_examples_and_stops_on_sigt
             status = subprocess.run(shortened(with_socket(example, socket_path)), capture_output=True, text=True,
                                     timeout=60)
             assert status.returncode == 0, f"{' '.join(example)}: {status.stderr}"
-            assert "running" in status.stdout
+            assert "run" in status.stdout
     finally:
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)

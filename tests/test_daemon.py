@@ -9,7 +9,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from rtctl.runtime.loop import STOPPED
+from rtctl.runtime.states import STOPPED
 from rtctl.runtime.status import query
 from rtctl.runtime.telemetry import read_telemetry
 
@@ -68,7 +68,7 @@ def start_daemon(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, NotifyL
     return proc, listener
 
 
-def test_sigterm_ramps_down_flushes_and_exits_0_with_the_notify_protocol_spoken(tmp_path):
+def test_sigterm_stops_the_arm_flushes_and_exits_0_with_the_notify_protocol_spoken(tmp_path):
     proc, notify = start_daemon(tmp_path)
     try:
         notify.wait_for("READY=1", 120, proc)           # only after warm-up and enabling the drives
@@ -76,7 +76,7 @@ def test_sigterm_ramps_down_flushes_and_exits_0_with_the_notify_protocol_spoken(
         assert sum(m == "WATCHDOG=1" for m in notify.messages) >= 2
         assert any(m.startswith("STATUS=") for m in notify.messages)
         status = query(str(tmp_path / "status.sock"))
-        assert status["state"] == "running" and status["ticks"] > 0 and status["fault"] is None
+        assert status["state"] == "run" and status["ticks"] > 0 and status["fault"] is None
         assert oct(os.stat(tmp_path / "status.sock").st_mode & 0o777) == "0o660"
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from rtctl.runtime.loop import MAX_RAMP_TICKS, RUNNING, STOPPED
+from rtctl.runtime.states import RUN, STOPPED
 from rtctl.runtime.status import query
 from rtctl.runtime.telemetry import read_telemetry
 
@@ -58,7 +58,7 @@ def wait_ticking(proc: subprocess.Popen, tmp_path: Path, realtime: bool = True) 
         assert proc.poll() is None, f"rtctl exited ({proc.returncode}): {proc.stderr.read()}"
         if realtime:
             status = status_or_none(tmp_path)
-            return status is not None and status["state"] == "running" and status["ticks"] > 0
+            return status is not None and status["state"] == "run" and status["ticks"] > 0
         tel = tmp_path / "tel.csv"
         return tel.exists() and read_telemetry(tel)[1].shape[0] > 0
     assert wait_for(ticking, timeout=DEADLINE, poll=0.05), "the loop did not start"
@@ -90,8 +90,8 @@ def test_sigint_and_sighup_mid_run_are_a_controlled_stop_with_exit_0(tmp_path, s
     assert err.strip().splitlines()[-1].startswith("rtctl: stopped on request at tick")
     summary = summary_of(tmp_path)
     assert summary["faults"] == [] and summary["stop"]["reason"] == "stop_requested"
-    # 0.2 s at 2.5 ms: 80 periods of the clock, fewer ticks if the VM made the loop miss some
-    assert summary["safe_stop"]["action"] == "ss1" and 0 < summary["safe_stop"]["ramp_ticks"] <= 80
+    # at rest within the stop's time-out (2 s: 800 periods of the clock), then the drives are disabled
+    assert summary["safe_stop"]["action"] == "ss1" and 0 < summary["safe_stop"]["stop_ticks"] < 800
     last = last_row(tmp_path)
     assert last["state"] == STOPPED and last["tau1"] == 0.0 and last["tau2"] == 0.0
 
@@ -104,7 +104,7 @@ def test_sigusr1_sigusr2_and_job_control_signals_are_ignored(tmp_path):
         ticks = current_status(tmp_path)["ticks"]
         assert wait_for(lambda: current_status(tmp_path)["ticks"] > ticks, timeout=DEADLINE), \
             f"the loop stopped ticking after {sig.name}"
-        assert current_status(tmp_path)["state"] == "running" and proc.poll() is None
+        assert current_status(tmp_path)["state"] == "run" and proc.poll() is None
     proc.send_signal(signal.SIGTERM)
     out, err = finish(proc)
     assert proc.returncode == 0, err
@@ -129,32 +129,39 @@ def test_sigterm_during_the_warm_up_ends_the_run_before_any_tick_with_exit_0(tmp
     assert not tel.exists() or read_telemetry(tel)[1].shape[0] == 0      # not one tick ran
 
 
-def test_a_second_sigterm_during_the_ramp_cuts_the_torque_at_once(tmp_path):
-    proc = start_run(tmp_path, "--set", "safe_stop.ramp_time=20")          # 8000 ticks of ramp
+def test_a_second_sigterm_during_the_controlled_stop_cuts_the_torque_at_once(tmp_path):
+    # A gentle deceleration and a long rest time: the stop takes seconds (3200 ticks at least)
+    proc = start_run(tmp_path, "--set", "motion.max_deceleration=[0.5,0.5]", "--set", "safe_stop.rest_time=8",
+                     "--set", "safe_stop.stop_timeout=8")
     wait_ticking(proc, tmp_path)
     proc.send_signal(signal.SIGTERM)
-    assert wait_for(lambda: current_status(tmp_path)["state"] == "ramping", timeout=DEADLINE)
+    assert wait_for(lambda: current_status(tmp_path)["state"] == "stopping", timeout=DEADLINE)
     proc.send_signal(signal.SIGTERM)
     out, err = finish(proc)
     assert proc.returncode == 0, err
     assert "cut short" in err.strip().splitlines()[-1]
     summary = summary_of(tmp_path)
     assert summary["faults"] == [] and summary["stop"]["reason"] == "stop_requested"
-    assert summary["safe_stop"]["action"] == "ss1_cut" and 0 < summary["safe_stop"]["ramp_ticks"] < 8000
+    assert summary["safe_stop"]["action"] == "ss1_cut" and 0 < summary["safe_stop"]["stop_ticks"] < 3200
     last = last_row(tmp_path)
     assert last["state"] == STOPPED and last["tau1"] == 0.0 and last["tau2"] == 0.0
 
 
-def test_sigterm_ends_a_run_whose_ramp_would_be_600000_ticks(tmp_path):
-    # The shortest period and the longest ramp the config takes; simulated time, as fast as it computes.
-    proc = start_run(tmp_path, "--set", "loop.period=0.0001", "--set", "safe_stop.ramp_time=60", realtime=False)
+def test_sigterm_ends_a_stop_whose_time_out_is_80000_ticks(tmp_path):
+    # The shortest period and the longest stop time-out the config takes; simulated time, as fast as it
+    # computes; a deceleration that cannot bring the elbow to rest in time (and takes it past any angle
+    # limit: there is none here).
+    no_limits = [arg for i in (0, 1) for key in ("q_min", "q_max") for arg in ("--set", f"robot.links.{i}.{key}=null")]
+    proc = start_run(tmp_path, "--set", "loop.period=0.0001", "--set", "safe_stop.stop_timeout=8",
+                     "--set", "motion.max_deceleration=[0.001,0.001]", *no_limits, realtime=False)
     wait_ticking(proc, tmp_path, realtime=False)
     proc.send_signal(signal.SIGTERM)
     out, err = finish(proc)
     assert proc.returncode == 0, err
     summary = summary_of(tmp_path)
     assert summary["stop"]["reason"] == "stop_requested"
-    assert summary["safe_stop"] == {"action": "ss1", "ramp_ticks": MAX_RAMP_TICKS}
+    assert summary["safe_stop"]["action"] in ("ss1", "ss1_timeout")
+    assert summary["safe_stop"]["stop_ticks"] <= 80_000
     last = last_row(tmp_path)
     assert last["state"] == STOPPED and last["tau1"] == 0.0 and last["tau2"] == 0.0
 
@@ -182,7 +189,7 @@ def test_sigquit_keeps_pythons_default_a_core_dump(tmp_path):
     assert proc.returncode == -signal.SIGQUIT
 
 
-def test_a_full_disk_mid_run_is_the_fault_telemetry_failed_with_the_ss1_ramp(tmp_path):
+def test_a_full_disk_mid_run_is_the_fault_telemetry_failed_with_the_controlled_stop(tmp_path):
     # A real full disk: the telemetry goes to a 64 KiB tmpfs in a private mount namespace, the summary
     # outside it.  The file is copied out before the namespace, and the tmpfs with it, goes away.
     disk, kept = tmp_path / "disk", tmp_path / "kept.csv"
@@ -202,10 +209,10 @@ def test_a_full_disk_mid_run_is_the_fault_telemetry_failed_with_the_ss1_ramp(tmp
     summary = summary_of(tmp_path)
     fault = summary["faults"][0]
     assert fault["reason"] == "telemetry_failed" and summary["stop"]["reason"] == "telemetry_failed"
-    assert summary["safe_stop"] == {"action": "ss1", "ramp_ticks": 80}            # the ramp ran: 0.2 s at 2.5 ms
-    assert summary["ticks"] == fault["tick"] + 80
+    assert summary["safe_stop"]["action"] == "ss1"                               # the controlled stop ran
+    assert summary["ticks"] == fault["tick"] + summary["safe_stop"]["stop_ticks"]
     data = kept.read_bytes()
     assert data.endswith(b"\n")                                                  # complete lines only
     columns, rows = read_telemetry(kept)
     assert 0 < rows.shape[0] < fault["tick"] and rows.shape[0] % 50 == 0        # whole blocks, until the disk was full
-    assert (rows[:, columns.index("state")] == RUNNING).all()
+    assert (rows[:, columns.index("state")] == RUN).all()

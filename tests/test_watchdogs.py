@@ -32,13 +32,15 @@ def watchdogs(**cfg):
 
 
 def check(wd, k, tau, parts, q=(0.0, 0.0), dq=(0.0, 0.0), q_ref=None, stamp=None):
-    """One tick's check_tick with a real measurement and reference of the given values."""
+    """One tick's two checks, as the loop makes them (the measurement's, then the command's, if the
+    first passed), with a real measurement and reference of the given values; the first fault."""
     meas = Measurement(2)
     meas.q[:], meas.dq[:] = q, dq
-    meas.stamp[0] = k * T if stamp is None else stamp
+    meas.stamp[:] = k * T if stamp is None else stamp
     ref = np.zeros((2, REF_WIDTH))
     ref[:, 0] = q if q_ref is None else q_ref
-    return wd.check_tick(k, k * T, meas, ref, np.asarray(tau, float), parts.controller, parts.driver)
+    return (wd.check_measurement(k, k * T, meas, parts.driver)
+            or wd.check_command(k, k * T, meas, ref, np.asarray(tau, float), parts.controller))
 
 
 def test_consecutive_overruns_fault_at_the_limit():
@@ -198,7 +200,43 @@ def test_a_measurement_whose_timestamp_stops_advancing_faults(parts):
     wd = watchdogs(stale_ticks=3)
     results = [check(wd, k, [0.0, 0.0], parts, stamp=0.5) for k in range(4)]
     assert results[:3] == [None, None, None]
-    assert results[3].reason == "stale_measurement"
+    assert results[3].reason == "stale_measurement" and results[3].joint == 1
+
+
+def test_a_stale_joint_is_named_while_the_other_joints_advance(parts):
+    wd = watchdogs(stale_ticks=2)
+    meas = Measurement(2)
+    for k in range(3):
+        meas.stamp[:] = (0.5, k * T)                  # joint 1's drive keeps sending its old sample
+        fault = wd.check_measurement(k, k * T, meas, parts.driver)
+    assert fault.reason == "stale_measurement" and fault.joint == 1
+
+
+def position_steps(wd, parts, steps):
+    """check_measurement over readings of joint 2 at the given angles, one period apart; the faults."""
+    meas = Measurement(2)
+    faults = []
+    for k, q2 in enumerate(steps):
+        meas.q[1], meas.stamp[:] = q2, k * T
+        faults.append(wd.check_measurement(k, k * T, meas, parts.driver))
+    return faults
+
+
+def test_a_position_step_the_speed_limit_cannot_make_is_implausible(parts):
+    wd = Watchdogs(WatchdogConfig(), LIMIT, T, np.array([[-200.0, 200.0, 5.0], [-200.0, 200.0, 5.0]]),
+                   np.array([1024000, 655300]))
+    faults = position_steps(wd, parts, [0.0, 0.01, 0.02, 6229.0])     # 4 rad/s, then one TPDO gone mad
+    assert faults[:3] == [None, None, None]
+    assert faults[3].reason == "implausible_measurement" and faults[3].joint == 2 and "6229" in faults[3].detail
+
+
+def test_a_non_finite_reading_is_implausible(parts):
+    faults = position_steps(watchdogs(), parts, [0.0, np.nan])
+    assert faults[1].reason == "implausible_measurement" and faults[1].joint == 2
+
+
+def test_without_a_speed_limit_no_step_is_implausible(parts):
+    assert position_steps(watchdogs(), parts, [0.0, 50.0]) == [None, None]
 
 
 def test_a_tracking_error_bound_of_the_wrong_length_is_refused():

@@ -8,7 +8,7 @@ other_family_1: [trajectory.joints.0.b=0.5, trajectory.joints.0.c=0.3, trajector
 other_family_2: [trajectory.joints.0.b=1.2, trajectory.joints.0.c=0.1, trajectory.joints.0.d=-0.5,
                  trajectory.joints.0.omega=8.0, trajectory.joints.1.b=0.8, trajectory.joints.1.c=0.5,
                  trajectory.joints.1.d=-1.0, trajectory.joints.1.omega=0.5]
-setpoint_step: [trajectory=../trajectories/setpoint.yaml]
+setpoint_step: [trajectory=../trajectories/setpoint.yaml, motion.start=step]   # a step: no approach
 table: [trajectory=../trajectories/table_example.yaml]
 payload_2kg: [robot.payload=2.0]
 friction_x2: [robot.links.0.viscous=4.576, robot.links.0.coulomb=14.34, robot.links.1.viscous=0.35,

@@ -66,6 +66,8 @@ class CyclicCanDriver(Driver):
     """
 
     backend: str                                 # the registry name, in messages
+    # disable() ends with NMT stop / motor mode off: enabling again needs the set-up of open()
+    reenable = False
 
     def __init__(self, robot: Robot, period: float, options, bus: can.BusABC | None = None,
                  bus_error_limit: int | None = None):

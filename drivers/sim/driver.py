@@ -157,7 +157,7 @@ class SimulatedDriver(Driver):
             self._rng.standard_normal(out=self._noise)
         _encode(out.q_true, self._noise, noise_std, self._cpr, self.options.quantize,
                 elapsed, first, self._q_prev, out.q, out.dq)
-        out.stamp[0] = self._tick * self.period
+        out.stamp[:] = self._tick * self.period
         self._tick += 1
 
     def periods_skipped(self, n: int) -> None:

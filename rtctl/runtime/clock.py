@@ -28,6 +28,9 @@ class SimulatedClock:
     def wait(self, k: int) -> int:
         return k
 
+    def resume(self, k: int) -> None:
+        pass
+
     def now(self) -> float:
         return time.perf_counter()
 
@@ -56,6 +59,11 @@ class RealtimeClock:
 
     def now(self) -> float:
         return self._monotonic()
+
+    def resume(self, k: int) -> None:
+        """Tick k + 1 starts one period from now: the time tick k spent (enabling the drives
+        again, a blocking exchange) is not a missed deadline."""
+        self.t0 = self._monotonic() - k * self.period
 
     def wait(self, k: int) -> int:
         """Sleep until tick k's start; if it is already a whole period past, skip ahead."""

@@ -85,12 +85,49 @@ class WatchdogConfig:
 
 @dataclass(frozen=True)
 class SafeStopConfig:
-    on_fault: str = param("sto", doc="sto: torque off in the faulting tick; ss1: ramp the torque to zero over "
-                                     "ramp_time while the loop runs, then torque off", choices=("sto", "ss1"))
-    # <= 60 s: a stop that ramps longer is no safe stop (and systemd/rtctl@.service's
-    # TimeoutStopSec=10s kills the daemon after 10 s of it)
-    ramp_time: float = param(0.2, doc="SS1 ramp length, for faults (if ss1) and for SIGTERM/SIGINT",
-                             unit="s", ge=0, le=60.0)
+    # The controlled stop (SS1) runs under feedback (rtctl/runtime/loop.py): the reference decelerates
+    # to rest within motion.max_deceleration, the controller and the watchdogs keep running, and the
+    # drives are disabled once every joint has been at rest for rest_time, or when stop_timeout ends.
+    on_fault: str = param("sto", doc="sto: torque off in the faulting tick; ss1: a controlled stop under "
+                                     "feedback, then torque off (faults that make control meaningless, a "
+                                     "driver fault or an implausible measurement, always cut at once)",
+                          choices=("sto", "ss1"))
+    rest_speed: float = param(0.01, doc="every joint slower than this counts as at rest", unit="rad/s", gt=0,
+                              le=10.0)
+    rest_time: float = param(0.05, doc="at rest this long, the drives are disabled", unit="s", ge=0, le=10.0)
+    # <= 8 s: systemd/rtctl@.service's TimeoutStopSec=10s kills the daemon after 10 s
+    stop_timeout: float = param(2.0, doc="the drives are disabled this long after the stop began, at rest or "
+                                         "not", unit="s", gt=0, le=8.0)
+    ramp_time: float | None = param(None, doc="deprecated and ignored: the stop no longer ramps the torque "
+                                              "open-loop", unit="s", ge=0, le=60.0)
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    # What the loop moves through besides the trajectory (rtctl/runtime/motion.py): the approach from
+    # the measured pose to the trajectory's start (or an operator's pose), and the stop profile.
+    start: str = param("run", doc="once the drives are enabled: run: approach the trajectory's start, then "
+                                  "play it; hold: hold the measured pose and wait for a command (rtctl ctl); "
+                                  "step: play the trajectory from tick 0 wherever the arm is (a step-response "
+                                  "experiment: no approach)", choices=("run", "hold", "step"))
+    max_speed: tuple[float, ...] = param((), doc="per joint, speed limit of approaches and moves; empty: half "
+                                                 "of the robot's dq_max, or 1 rad/s", unit="rad/s", gt=0,
+                                         le=1e4)
+    max_acceleration: tuple[float, ...] = param((), doc="per joint, acceleration limit of approaches and "
+                                                        "moves; empty: 2 rad/s^2", unit="rad/s^2", gt=0,
+                                                le=1e6)
+    max_deceleration: tuple[float, ...] = param((), doc="per joint, deceleration limit of the controlled stop; "
+                                                        "empty: 20 rad/s^2", unit="rad/s^2", gt=0, le=1e6)
+    tolerance: float = param(1e-3, doc="a start this close to the trajectory's (every joint, at rest) needs "
+                                       "no approach", unit="rad", ge=0, le=1.0)
+
+
+@dataclass(frozen=True)
+class PlausibilityConfig:
+    # Checked on every joint's measurement before the controller sees it (rtctl/runtime/watchdogs.py).
+    jump_margin: float = param(2.0, doc="a position step larger than this times dq_max times the time since "
+                                        "the last reading is implausible (needs the robot's dq_max)",
+                               ge=1.0, le=1000.0)
 
 
 @dataclass(frozen=True)
@@ -98,6 +135,14 @@ class StatusConfig:
     socket: str = param("", doc="Unix socket answering `rtctl status` (mode 0660: the daemon's user and group); "
                                 "a path, not an abstract name; only a stale socket there is replaced; $VARS are "
                                 "expanded, e.g. $RUNTIME_DIRECTORY/status.sock under systemd; empty: none")
+
+
+@dataclass(frozen=True)
+class CommandsConfig:
+    socket: str = param("", doc="Unix socket taking operator commands (`rtctl ctl`: hold, start, stop, move, "
+                                "play, reset, status); mode 0660, peers checked by their credentials; with "
+                                "it, a fault or a stop waits for a command instead of ending the run; $VARS "
+                                "are expanded; empty: none")
 
 
 @dataclass(frozen=True)
@@ -112,16 +157,20 @@ class RunConfig:
     loop: LoopConfig = param(default_factory=LoopConfig, doc="rate and length of the run")
     watchdogs: WatchdogConfig = param(default_factory=WatchdogConfig, doc="fault detection policy")
     safe_stop: SafeStopConfig = param(default_factory=SafeStopConfig, doc="how the arm is stopped")
+    motion: MotionConfig = param(default_factory=MotionConfig, doc="start, approach and stop profiles")
+    plausibility: PlausibilityConfig = param(default_factory=PlausibilityConfig,
+                                             doc="checks of each measurement before the controller")
     realtime: RealtimeConfig = param(default_factory=RealtimeConfig, doc="scheduling, memory and GC "
                                                                          "for --realtime runs")
     telemetry: TelemetryConfig = param(default_factory=TelemetryConfig, doc="per-tick CSV output")
     status: StatusConfig = param(default_factory=StatusConfig, doc="live state for `rtctl status`")
+    commands: CommandsConfig = param(default_factory=CommandsConfig, doc="operator commands for `rtctl ctl`")
     name: str = param("", doc="a name for this run, shown in logs")
 
 
 # Sections that a run file may give as the path of a YAML file of their own.
-SECTIONS = ("robot", "driver", "controller", "trajectory", "loop", "watchdogs", "safe_stop", "realtime",
-            "telemetry", "status", "emulator")
+SECTIONS = ("robot", "driver", "controller", "trajectory", "loop", "watchdogs", "safe_stop", "motion",
+            "plausibility", "realtime", "telemetry", "status", "commands", "emulator")
 # Sections for programs other than the daemon, which load_run leaves out and load_section builds:
 # emulator, the emulated drives of `rtctl emulate` (rtctl keys emulator).
 OTHER_SECTIONS = ("emulator",)

@@ -10,10 +10,10 @@ it to its exit; :func:`execute`, called in the main thread without one (rtctl
 compare, tune, the tests), installs it while the drives are open:
 
 - SIGTERM (systemd's stop, ``kill``), SIGINT (Ctrl-C) and SIGHUP are a stop
-  request, exit 0.  In the loop: the controlled stop (SS1, the torque ramps
-  down over safe_stop.ramp_time, a bounded number of ticks, then the drives
-  are disabled); a second request while the torque ramps down cuts it at
-  once (STO).  Before the loop: the set-up stops where it is (a warm-up
+  request, exit 0.  In the loop: the controlled stop (SS1 under feedback,
+  rtctl.runtime.loop: the arm comes to rest, then the drives are disabled,
+  at most safe_stop.stop_timeout later); a second request during it cuts
+  the torque at once (STO).  Before the loop: the set-up stops where it is (a warm-up
   compile is abandoned at once) and no drive is enabled; once the drives
   are enabled, tick 0 cuts the torque (nothing was commanded yet).
 - SIGHUP stops rather than reloads: a daemon has no terminal, so a hangup
@@ -58,10 +58,12 @@ from rtctl.model.trajectory import Trajectory, build_trajectory
 from rtctl.runtime import weights
 from rtctl.runtime.clock import RealtimeClock, SimulatedClock
 from rtctl.runtime.config import RunConfig
-from rtctl.runtime.loop import EXTRA_COLUMNS, MAX_RAMP_TICKS, Loop, LoopResult, StopRequests, ramp_length
+from rtctl.runtime.loop import EXTRA_COLUMNS, Loop, LoopResult, StopRequests, lifecycle
+from rtctl.runtime.motion import Motion, motion_limits
 from rtctl.runtime.notify import Notifier
 from rtctl.runtime.output import emit
 from rtctl.runtime.realtime import RealtimeSetup
+from rtctl.runtime.states import STATE_NAMES
 from rtctl.runtime.stats import TrackingStats
 from rtctl.runtime.supervisor import Supervisor
 from rtctl.runtime.telemetry import TelemetryWriter, columns_for
@@ -79,6 +81,7 @@ class Parts:
     trajectory: Trajectory
     watchdogs: Watchdogs
     n_ticks: int | None          # None: run until stopped
+    warnings: tuple[str, ...] = ()   # what is allowed but unwise (rtctl check prints them)
 
 
 def with_overrides(cfg: RunConfig, duration: float | None = None, realtime: bool = False,
@@ -101,11 +104,50 @@ def build(cfg: RunConfig) -> Parts:
     driver = driver_class(cfg.driver.name)(cfg.robot, period, cfg.driver.params)
     controller = controller_class(cfg.controller.name)(cfg.robot, cfg.controller.params, period)
     trajectory = build_trajectory(cfg.trajectory.params, cfg.robot.n_joints, period)
-    watchdogs = Watchdogs(cfg.watchdogs, driver.torque_limit, period, cfg.robot.joint_limits())
+    watchdogs = Watchdogs(cfg.watchdogs, driver.torque_limit, period, cfg.robot.joint_limits(),
+                          cfg.robot.encoder_counts(), cfg.plausibility.jump_margin)
+    _check_motion_limits(cfg)
     if cfg.loop.duration < period:
         raise ConfigError(f"loop.duration: {cfg.loop.duration:g} s is shorter than one period ({period:g} s)")
     n_ticks = None if math.isinf(cfg.loop.duration) else int(round(cfg.loop.duration / period))
-    return Parts(cfg, driver, controller, trajectory, watchdogs, n_ticks)
+    return Parts(cfg, driver, controller, trajectory, watchdogs, n_ticks, config_warnings(cfg))
+
+
+def config_warnings(cfg: RunConfig) -> tuple[str, ...]:
+    """What a run file may leave out or keep, but a user should hear about."""
+    found = []
+    for i, link in enumerate(cfg.robot.links):
+        missing = [k for k in ("q_min", "q_max", "dq_max") if getattr(link, k) is None]
+        if missing:
+            found.append(f"robot.links.{i}: no {', '.join(missing)}: nothing stops joint {i + 1} at an angle or "
+                         "speed it must not reach, and no position step is implausible")
+    if not cfg.watchdogs.max_tracking_error and cfg.loop.clock == "realtime":
+        found.append("watchdogs.max_tracking_error: not set: a joint that does not follow its reference "
+                     "(a frozen measurement, a collision) is not a fault")
+    if cfg.safe_stop.ramp_time is not None:
+        found.append("safe_stop.ramp_time: deprecated and ignored: the controlled stop runs under feedback "
+                     "(safe_stop.rest_speed, rest_time, stop_timeout; motion.max_deceleration)")
+    return tuple(found)
+
+
+def make_loop(parts: Parts, clock, telemetry: TelemetryWriter | None = None, requests: StopRequests | None = None,
+              wait: bool = False) -> Loop:
+    """The Loop of the built parts on ``clock``, with its Motion, statistics and lifecycle (``wait``:
+    a command socket, so STOPPED and FAULT wait for a command)."""
+    cfg, driver, period = parts.cfg, parts.driver, parts.cfg.loop.period
+    motion = Motion(parts.trajectory, period, *motion_limits(cfg.motion, cfg.robot))
+    return Loop(driver, parts.controller, motion, parts.watchdogs, clock,
+                TrackingStats(driver.torque_limit, period, parts.n_ticks), telemetry,
+                life=lifecycle(cfg, period, wait=wait), requests=requests)
+
+
+def _check_motion_limits(cfg: RunConfig) -> None:
+    """motion.max_* lists give one value per joint."""
+    n = cfg.robot.n_joints
+    for key in ("max_speed", "max_acceleration", "max_deceleration"):
+        got = len(getattr(cfg.motion, key))
+        if got not in (0, n):
+            raise ConfigError(f"motion.{key}: {got} values given, the robot has {n} joints (give {n} or none)")
 
 
 def _log(message: str) -> None:
@@ -196,9 +238,6 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
     started = time.perf_counter() if started is None else started
     cfg, driver, controller = parts.cfg, parts.driver, parts.controller
     period, realtime = cfg.loop.period, cfg.loop.clock == "realtime"
-    if cfg.safe_stop.ramp_time / period > MAX_RAMP_TICKS:
-        log(f"safe_stop.ramp_time {cfg.safe_stop.ramp_time:g} s is more than {MAX_RAMP_TICKS} ticks of "
-            f"{period:g} s: the SS1 ramp takes {MAX_RAMP_TICKS} ticks ({MAX_RAMP_TICKS * period:g} s)")
     notifier = Notifier.from_environment()
     notifier.status("warming up: compiling kernels")
     telemetry = supervisor = setup = loop = result = lost = None
@@ -209,17 +248,16 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
                                         columns_for(driver.n_joints, EXTRA_COLUMNS),
                                         chunk_rows=cfg.telemetry.chunk_rows, fsync=cfg.telemetry.fsync)
         clock = RealtimeClock(period, cfg.realtime.spin_margin_us * 1e-6) if realtime else SimulatedClock(period)
-        loop = Loop(driver, controller, parts.trajectory, parts.watchdogs, clock,
-                    TrackingStats(driver.torque_limit, period, parts.n_ticks), telemetry,
-                    ramp_ticks=ramp_length(cfg.safe_stop.ramp_time, period),
-                    fault_ramps=cfg.safe_stop.on_fault == "ss1", requests=stop.requests)
+        commands = os.path.expandvars(cfg.commands.socket) if realtime else ""
+        loop = make_loop(parts, clock, telemetry, stop.requests, wait=bool(commands))
         with stop.abortable():
             controller.warmup()
             if load_weights:
                 weights.load_weights(load_weights, controller)
             loop.warmup()
         if realtime:
-            supervisor = Supervisor(loop, notifier, log, os.path.expandvars(cfg.status.socket))
+            supervisor = Supervisor(loop, notifier, log, os.path.expandvars(cfg.status.socket),
+                                    command_path=commands, robot=cfg.robot, period=period)
             supervisor.start()
             setup = RealtimeSetup(cfg.realtime)
         with driver, signal_policy(stop) if own_signals else nullcontext():
@@ -297,9 +335,12 @@ def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, gra
     return {
         "ticks": result.ticks,
         "period_s": period,
-        "faults": [result.fault.as_dict()] if result.fault else [],
+        "faults": [f.as_dict() for f in result.faults] if result.faults else
+                  ([result.fault.as_dict()] if result.fault else []),
+        "fault": result.fault.as_dict() if result.fault else None,
         "stop": result.stop.as_dict() if result.stop else None,
-        "safe_stop": {"action": result.action, "ramp_ticks": result.ramp_ticks},
+        "safe_stop": {"action": result.action, "stop_ticks": result.stop_ticks},
+        "state": STATE_NAMES[loop.state] if loop is not None else "stopped",
         "warnings": [w.as_dict() for w in parts.watchdogs.warnings],
         "warning_count": parts.watchdogs.warning_count,
         "overruns": parts.watchdogs.overruns,

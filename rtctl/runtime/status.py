@@ -5,37 +5,14 @@ and answers each connection with one JSON snapshot on one line, then closes
 it; the control loop is never involved, it only has its counters read.
 ``rtctl status --socket PATH`` prints it.
 
-Who may connect.  The socket is mode 0660: the daemon's user and group (the
-process's group, or the folder's if the folder is set-group-ID) may connect,
-nobody else.  Under the unit (``User=rtctl``, ``Group=rtctl``,
-``RuntimeDirectoryMode=0750``) that is the rtctl user and the operators in
-the rtctl group (docs/install.md); others cannot even enter the folder.
-
-Creating it (:class:`StatusServer`).  ``status.socket`` must be a path:
-an abstract name (a leading NUL or ``@``) is refused, since every local user
-may connect to one.  What the path holds already decides:
-
-- nothing: the socket is made;
-- a stale socket (connecting to it is refused, ECONNREFUSED: its daemon is
-  gone): replaced;
-- anything else is refused with a :class:`ConfigError` naming the path and
-  what is there: a live socket (another daemon, which would become
-  unreachable), a socket this user may not connect to, a regular file, a
-  directory, a symbolic link, a FIFO or device.  The supervisor makes the
-  server before any drive is enabled.
-
-The socket is bound under a temporary name in the same folder, set to 0660,
-set listening, and only then hard-linked to the path (``link(2)`` never
-replaces what is there: a file that appears meanwhile is refused, not
-overwritten) and the temporary name removed; so it is answering the moment
-it appears, and two daemons starting together on one path cannot both win.
-Daemons take turns at this (an exclusive ``flock`` on the folder).  A stale
-socket is first renamed aside and checked to be the very socket that refused
-the connection (device, inode, mtime); anything else found there is put back
-and the path looked at again.  What remains is a window of microseconds in
-which something another program puts at the path is moved aside and back:
-only someone allowed to write the folder can do that, who could as well
-remove it.
+Who may connect, and how the socket is made (:class:`StatusServer`): by the
+rules of rtctl.runtime.unixsocket, which the command socket follows too: mode
+0660 for the daemon's user and group; ``status.socket`` must be a file-system
+path, which may hold nothing or a stale socket (replaced); anything else
+there (a live socket, a file, a directory, a symbolic link) is a
+:class:`ConfigError` naming the path and what is there; the socket is
+published by a hard link once it is listening.  The supervisor makes the
+server before any drive is enabled.
 
 Serving (:meth:`StatusServer.serve`, one call per supervisor poll).  The
 supervisor shares the interpreter's lock with the loop, so no client may
@@ -54,29 +31,19 @@ loop or calls a Numba kernel.
 """
 from __future__ import annotations
 
-import errno
-import fcntl
 import json
-import math
-import os
-import secrets
 import socket
-import stat
 import time
-from contextlib import contextmanager
 from typing import Self
 
-from rtctl.model.errors import ConfigError, RtctlError
+from rtctl.model.errors import RtctlError
 from rtctl.runtime.jsonfile import json_safe
 from rtctl.runtime.states import STATE_NAMES
+from rtctl.runtime.unixsocket import ListeningSocket, check_timeout, connect, read_line, send_now
 
-MODE = 0o660              # the daemon's user and group
 PER_POLL = 4              # connections answered per serve() call
-BACKLOG = 16              # connections the kernel queues meanwhile
 MAX_REPLY = 1 << 20       # bytes: a snapshot is a few kB; more is not a status reply
-SUN_PATH_MAX = 108        # bytes in sockaddr_un.sun_path (Linux)
-_TMP_PREFIX = ".rtctl-"   # temporary names: .rtctl-<8 hex digits> in the socket's folder
-_TMP_LEN = len(_TMP_PREFIX) + 8
+KEY, NOUN = "status.socket", "status socket"
 KEYS = ("state", "ticks", "uptime_s", "fault", "overruns", "timing", "joints")
 
 
@@ -102,197 +69,17 @@ def encode(snap: dict) -> bytes:
 
 
 # ====================================================================== the daemon's side
-def _refuse(path: str, what: str) -> ConfigError:
-    return ConfigError(f"status.socket {path}: {what}")
-
-
-def _identity(st: os.stat_result) -> tuple:
-    """What tells one file from another that took its place (an inode number may be reused)."""
-    return st.st_dev, st.st_ino, st.st_mtime_ns
-
-
-def _describe(path: str, st: os.stat_result) -> str:
-    """What a file that is not a socket is, for the refusal."""
-    if stat.S_ISLNK(st.st_mode):
-        try:
-            return f"a symbolic link (to {os.readlink(path)}) is there"
-        except OSError:
-            return "a symbolic link is there"
-    if stat.S_ISDIR(st.st_mode):
-        return "a directory is there"
-    if stat.S_ISREG(st.st_mode):
-        return "a regular file is there"
-    return "a FIFO or device file is there"
-
-
-def check_path(path: str) -> None:
-    """Refuse what cannot be a status socket's path.
-
-    Raises ConfigError for an abstract name (a leading NUL or ``@``: any local
-    user could connect) and for a path too long for ``sockaddr_un`` with room
-    for the temporary name made beside it.
-    """
-    if path.startswith(("\0", "@")):
-        raise _refuse(repr(path), "an abstract socket name (leading NUL or @), which any local user may "
-                                  "connect to; give a file-system path")
-    if "\0" in path:
-        raise _refuse(repr(path), "a NUL byte in the path")
-    size, folder = len(os.fsencode(path)), os.fsencode(os.path.dirname(path) or ".")
-    if size > SUN_PATH_MAX:
-        raise _refuse(path, f"too long for a Unix socket ({size} bytes, at most {SUN_PATH_MAX})")
-    if len(folder) + 1 + _TMP_LEN > SUN_PATH_MAX:
-        raise _refuse(path, f"its folder's path is too long ({len(folder)} bytes, at most "
-                            f"{SUN_PATH_MAX - 1 - _TMP_LEN}) for the temporary socket made beside it")
-
-
-def _probe(path: str) -> OSError | None:
-    """Connect to the socket at ``path``; None if something answers, else why not."""
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
-        probe.settimeout(1.0)
-        try:
-            probe.connect(path)
-        except (BlockingIOError, TimeoutError):
-            return None                  # listening, its backlog full: live and busy
-        except OSError as exc:
-            return exc
-    return None
-
-
-def _clear(path: str) -> bool:
-    """Make ``path`` free for a new socket: True if it is (nothing there, or a stale socket
-    removed), False if what was there changed meanwhile (look again).  Raises ConfigError
-    for anything that must not be replaced."""
-    try:
-        st = os.lstat(path)
-    except FileNotFoundError:
-        return True
-    if not stat.S_ISSOCK(st.st_mode):
-        raise _refuse(path, f"{_describe(path, st)}, not a stale socket; refusing to replace it "
-                            "(remove it, or set another status.socket)")
-    why = _probe(path)
-    if why is None:
-        raise _refuse(path, "another program (a running rtctl?) answers on this socket; refusing to take it "
-                            "over (stop it, or set another status.socket)")
-    if isinstance(why, FileNotFoundError):
-        return False
-    if not isinstance(why, ConnectionRefusedError):
-        raise _refuse(path, f"a socket that cannot be probed is there ({why.strerror}); refusing to replace it")
-    return _remove_stale(path, st)
-
-
-def _remove_stale(path: str, st: os.stat_result) -> bool:
-    """Rename the stale socket aside, remove it if it is still the one probed, else put back what came."""
-    aside = _temporary_name(path)
-    try:
-        os.rename(path, aside)
-    except FileNotFoundError:
-        return False
-    except OSError as exc:
-        raise _refuse(path, f"cannot replace the stale socket there: {exc.strerror}") from None
-    if _identity(os.lstat(aside)) == _identity(st):
-        os.unlink(aside)
-        return True
-    try:                                 # not ours to remove: back where it was
-        os.link(aside, path, follow_symlinks=False)
-    except OSError:
-        os.rename(aside, path)           # a directory cannot be hard-linked
-    else:
-        os.unlink(aside)
-    return False
-
-
-@contextmanager
-def _folder_lock(path: str, wait: float = 5.0):
-    """An exclusive flock on the socket's folder while a daemon clears and links the path: two
-    daemons starting together take turns, so neither moves the other's new socket aside.
-    Raises ConfigError if another process holds it for ``wait`` seconds."""
-    try:
-        fd = os.open(os.path.dirname(path) or ".", os.O_RDONLY | os.O_DIRECTORY)
-    except OSError:                      # a folder this user may write but not read: no turns taken
-        yield
-        return
-    try:
-        deadline = time.monotonic() + wait
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    raise _refuse(path, f"another process has held a lock on its folder for {wait:g} s") from None
-                time.sleep(0.01)
-            except OSError:
-                break                    # a file system without flock: no turns taken, the checks still hold
-        yield
-    finally:
-        os.close(fd)                     # releases the lock
-
-
-def _temporary_name(path: str) -> str:
-    return os.path.join(os.path.dirname(path) or ".", _TMP_PREFIX + secrets.token_hex(4))
-
-
-def _bind_temporary(sock: socket.socket, path: str) -> str:
-    """Bind ``sock`` under a fresh temporary name beside ``path``; return the name."""
-    for _ in range(8):
-        tmp = _temporary_name(path)
-        try:
-            sock.bind(tmp)
-            return tmp
-        except OSError as exc:
-            if exc.errno != errno.EADDRINUSE:
-                raise
-    raise OSError(errno.EADDRINUSE, os.strerror(errno.EADDRINUSE))
-
-
 class StatusServer:
-    """The listening socket at ``path`` (see the module docstring for what is refused and why).
+    """The listening socket at ``path`` (rtctl.runtime.unixsocket says what is refused and why).
 
     Raises ConfigError if ``path`` is an abstract name, too long, or holds
     anything but a stale socket, or if the socket cannot be made there.
     """
 
     def __init__(self, path: str, per_poll: int = PER_POLL):
-        check_path(path)
+        self.listener = ListeningSocket(path, KEY, NOUN)
         self.path, self.per_poll = path, per_poll
         self.answered = self.dropped = 0          # connections, over the server's life
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        tmp = None
-        try:
-            tmp = _bind_temporary(self.sock, path)
-            os.chmod(tmp, MODE)                    # before listen(): nobody could connect until now
-            self.sock.listen(BACKLOG)
-            self.sock.setblocking(False)
-            self._identity = _identity(os.lstat(tmp))
-            self._publish(tmp)
-        except OSError as exc:
-            self._abandon(tmp)
-            hint = " (an unset $VARIABLE in status.socket?)" if "$" in path and exc.errno == errno.ENOENT else ""
-            raise _refuse(path, f"cannot create the status socket: {exc.strerror}{hint}") from None
-        except BaseException:
-            self._abandon(tmp)
-            raise
-        os.unlink(tmp)
-
-    def _publish(self, tmp: str) -> None:
-        """Link the listening socket to the path, clearing a stale one first; refuse anything else."""
-        with _folder_lock(self.path):
-            for _ in range(3):
-                if _clear(self.path):
-                    try:
-                        os.link(tmp, self.path, follow_symlinks=False)
-                        return
-                    except FileExistsError:
-                        pass                       # something came meanwhile: look at it
-        raise _refuse(self.path, "what is at this path keeps changing; refusing to replace it")
-
-    def _abandon(self, tmp: str | None) -> None:
-        self.sock.close()
-        if tmp is not None:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
 
     def serve(self, make_snapshot) -> int:
         """Answer at most ``per_poll`` waiting connections, never waiting for one; return how
@@ -301,14 +88,13 @@ class StatusServer:
         reply = None
         answered = 0
         for _ in range(self.per_poll):
-            try:
-                conn, _ = self.sock.accept()
-            except OSError:                        # none waiting (EAGAIN), or no descriptor left: next poll
+            conn = self.listener.accept()
+            if conn is None:                       # none waiting, or no descriptor left: next poll
                 break
             with conn:
                 if reply is None:
                     reply = encode(make_snapshot())
-                if _send_now(conn, reply):
+                if send_now(conn, reply):
                     answered += 1
                 else:
                     self.dropped += 1
@@ -317,28 +103,13 @@ class StatusServer:
 
     def close(self) -> None:
         """Stop listening and remove the path, if it is still this server's socket."""
-        self.sock.close()
-        try:
-            if _identity(os.lstat(self.path)) == self._identity:
-                os.unlink(self.path)
-        except OSError:
-            pass
+        self.listener.close()
 
     def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _send_now(conn: socket.socket, reply: bytes) -> bool:
-    """One non-blocking send of the whole reply; False if the client cannot take it at once
-    (gone, or its buffer full), and it is dropped."""
-    conn.setblocking(False)
-    try:
-        return conn.send(reply, socket.MSG_NOSIGNAL) == len(reply)
-    except OSError:
-        return False
 
 
 # ====================================================================== the client's side
@@ -350,66 +121,12 @@ def query(path: str, timeout: float = 2.0) -> dict:
     is not complete in time, is empty, is over :data:`MAX_REPLY` bytes or is
     not a JSON status snapshot.
     """
-    if not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
-        raise RtctlError(f"the status timeout must be a positive number of seconds, got {timeout!r}")
+    check_timeout(timeout, "status")
     deadline = time.monotonic() + timeout
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
-        _connect(sock, path, deadline, timeout)
-        data = _read_reply(sock, path, deadline, timeout)
+        connect(sock, path, deadline, timeout, KEY, NOUN)
+        data = read_line(sock, path, deadline, timeout, MAX_REPLY, "status")
     return _parse(path, data)
-
-
-def _connect(sock: socket.socket, path: str, deadline: float, timeout: float) -> None:
-    while True:
-        sock.settimeout(max(deadline - time.monotonic(), 1e-3))
-        try:
-            sock.connect(path)
-            return
-        except BlockingIOError:            # the daemon's listen backlog is full: it is busy
-            if time.monotonic() >= deadline:
-                raise RtctlError(f"{path}: the daemon did not take the connection within {timeout:g} s "
-                                 "(busy)") from None
-            time.sleep(0.02)
-        except FileNotFoundError:
-            raise RtctlError(f"{path}: no status socket (is the daemon running with status.socket set?)") from None
-        except ConnectionRefusedError:
-            raise RtctlError(f"{path}: nothing answers on this socket (the daemon has stopped, or it is not "
-                             "a socket)") from None
-        except PermissionError:
-            raise RtctlError(f"{path}: permission denied (operators join the daemon's group: "
-                             "docs/install.md)") from None
-        except TimeoutError:
-            raise RtctlError(f"{path}: the daemon did not take the connection within {timeout:g} s") from None
-        except OSError as exc:
-            raise RtctlError(f"{path}: cannot connect to the status socket: {exc.strerror or exc}") from None
-
-
-def _read_reply(sock: socket.socket, path: str, deadline: float, timeout: float) -> bytes:
-    """Read up to the reply's newline or the end, all within the deadline."""
-    chunks, size = [], 0
-    while True:
-        left = deadline - time.monotonic()
-        try:
-            if left <= 0:
-                raise TimeoutError
-            sock.settimeout(left)
-            chunk = sock.recv(65536)
-        except TimeoutError:
-            raise RtctlError(f"{path}: no complete status reply within {timeout:g} s "
-                             f"({size} bytes received)") from None
-        except OSError as exc:
-            raise RtctlError(f"{path}: the status connection failed: {exc.strerror or exc}") from None
-        if not chunk:
-            break
-        size += len(chunk)
-        if size > MAX_REPLY:
-            raise RtctlError(f"{path}: the reply is over {MAX_REPLY} bytes: not a status reply")
-        chunks.append(chunk)
-        if b"\n" in chunk:
-            break
-    if not size:
-        raise RtctlError(f"{path}: the daemon closed the connection without a reply")
-    return b"".join(chunks)
 
 
 def _parse(path: str, data: bytes) -> dict:
@@ -417,6 +134,11 @@ def _parse(path: str, data: bytes) -> dict:
         value = json.loads(data)
     except (ValueError, RecursionError):   # not JSON, not UTF-8, or nested too deep
         raise RtctlError(f"{path}: not a status reply (not JSON)") from None
+    return check_snapshot(path, value)
+
+
+def check_snapshot(path: str, value) -> dict:
+    """``value`` (decoded JSON from ``path``) if it is a status snapshot; else RtctlError, one line."""
     if not isinstance(value, dict):
         raise RtctlError(f"{path}: not a status reply (JSON, but not an object)")
     missing = [k for k in KEYS if k not in value]

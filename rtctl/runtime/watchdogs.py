@@ -4,11 +4,24 @@ Each check is cheap and allocation-free on a healthy tick.  A check that
 trips returns a Fault (built only then); the loop latches the first one and
 performs the safe stop.  Nothing here clears a fault.
 
-Checks: deadlines (below), torque saturation held for too long (a warning
-or a fault, by config), non-finite torque commands, a controller whose
-internal state went non-finite, joint angles and speeds outside the robot's
-limits, a tracking error above its bound, a measurement whose timestamp
-stopped advancing, and a driver fault.
+Two checks a tick, on either side of the controller:
+
+- :meth:`Watchdogs.check_measurement`, on what the driver read, before the
+  controller sees it, per joint: a driver fault; a reading whose timestamp
+  has not advanced for ``stale_ticks`` ticks (stale); a position step larger
+  than ``plausibility.jump_margin`` times what dq_max allows in the loop's
+  time since the last reading (its periods: a drive's own stamps may come from
+  a clock the arm does not move by, e.g. an emulator stepping per SYNC), plus
+  two encoder counts (implausible: one TPDO
+  reading 6229 rad); a speed beyond dq_max; an angle outside [q_min, q_max].
+- :meth:`Watchdogs.check_command`, on the controller's answer, before it is
+  written: a non-finite torque, a tracking error beyond its bound, torque
+  saturation held for too long (a warning or a fault, by config), a
+  controller whose internal state went non-finite.
+
+:data:`CUT_AT_ONCE` names the faults that make control meaningless (the loop
+cuts the torque at once whatever safe_stop.on_fault says); the others may be
+stopped under feedback (SS1).
 
 Deadlines, on the realtime clock only (simulated time is never late).  What a
 late tick costs the arm: the drives hold the last command until the next one
@@ -50,8 +63,15 @@ from numba import njit
 from rtctl.model.errors import ConfigError
 from rtctl.runtime.config import WatchdogConfig
 
+# Telemetry's fault column is 1 + the index here: new reasons go at the end.
 REASONS = ("overrun", "saturation", "nonfinite_torque", "nonfinite_state", "joint_limit", "speed_limit",
-           "tracking_error", "stale_measurement", "driver_fault", "stop_requested", "telemetry_failed")
+           "tracking_error", "stale_measurement", "driver_fault", "stop_requested", "telemetry_failed",
+           "implausible_measurement")
+# Control means nothing after these (no measurement to trust, no torque to trust, no loop in time):
+# torque off at once.  A joint past its limit, a tracking error, saturation or a lost recording leave
+# a controller that can still bring the arm to rest (on a vertical arm, better than letting it fall).
+CUT_AT_ONCE = frozenset(("overrun", "nonfinite_torque", "nonfinite_state", "speed_limit", "stale_measurement",
+                         "driver_fault", "implausible_measurement"))
 
 
 @dataclass(frozen=True)
@@ -71,13 +91,44 @@ class Fault:
         return f"{self.reason}{where} at tick {self.tick} (t = {self.t:.4f} s): {self.detail}"
 
 
-NONFINITE, SATURATED, BELOW, ABOVE, SPEED, TRACKING = 1, 2, 3, 4, 5, 6
+NONFINITE, SATURATED, BELOW, ABOVE, SPEED, TRACKING, STALE, JUMP = 1, 2, 3, 4, 5, 6, 7, 8
 MAX_WARNINGS_KEPT = 100
 
 
 @njit(cache=True)
-def _watch(q, dq, ref, limits, e_max, tau_cmd, limit, sat_ticks, sat_limit_ticks):
-    """0 if healthy, else kind * 1000 + joint (from 1), kinds above, worst first.
+def _check_measurement(q, dq, stamp, q_prev, stamp_prev, stale, limits, margin, quantum, first, stale_ticks,
+                       elapsed):
+    """0 if every joint's reading is plausible, else kind * 1000 + joint (from 1), kinds above.
+
+    Per joint: ``stale`` counts the ticks in a row its stamp has not advanced; ``q_prev`` and
+    ``stamp_prev`` are its last reading (``first``: there is none); ``elapsed`` (s) is the loop's
+    time since then.
+    """
+    code = 0
+    for i in range(q.shape[0]):
+        if not first and stamp[i] == stamp_prev[i]:
+            stale[i] += 1
+        else:
+            stale[i] = 0
+        if code == 0:
+            if not (np.isfinite(q[i]) and np.isfinite(dq[i])):
+                code = JUMP * 1000 + i + 1
+            elif stale[i] >= stale_ticks:
+                code = STALE * 1000 + i + 1
+            elif not first and abs(q[i] - q_prev[i]) > margin * limits[i, 2] * elapsed + quantum[i]:
+                code = JUMP * 1000 + i + 1
+            elif abs(dq[i]) > limits[i, 2]:
+                code = SPEED * 1000 + i + 1
+            elif q[i] < limits[i, 0]:
+                code = BELOW * 1000 + i + 1
+            elif q[i] > limits[i, 1]:
+                code = ABOVE * 1000 + i + 1
+    return code
+
+
+@njit(cache=True)
+def _check_command(q, ref, tau_cmd, e_max, limit, sat_ticks, sat_limit_ticks):
+    """0 if healthy, else kind * 1000 + joint (from 1), worst first.
 
     Saturation: sat_ticks counts, per joint, the ticks in a row commanded at
     or beyond the limit; it trips once, on the tick it reaches sat_limit_ticks.
@@ -87,12 +138,6 @@ def _watch(q, dq, ref, limits, e_max, tau_cmd, limit, sat_ticks, sat_limit_ticks
         tau = tau_cmd[i]
         if not np.isfinite(tau):
             return NONFINITE * 1000 + i + 1
-        if q[i] < limits[i, 0]:
-            return BELOW * 1000 + i + 1
-        if q[i] > limits[i, 1]:
-            return ABOVE * 1000 + i + 1
-        if abs(dq[i]) > limits[i, 2]:
-            return SPEED * 1000 + i + 1
         if abs(ref[i, 0] - q[i]) > e_max[i]:
             return TRACKING * 1000 + i + 1
         if abs(tau) >= limit[i]:
@@ -105,10 +150,13 @@ def _watch(q, dq, ref, limits, e_max, tau_cmd, limit, sat_ticks, sat_limit_ticks
 
 
 class Watchdogs:
-    """``joint_limits`` is :meth:`rtctl.model.robot.Robot.joint_limits`; None for no joint limits."""
+    """``joint_limits`` is :meth:`rtctl.model.robot.Robot.joint_limits` (None: no limits);
+    ``encoder_counts`` per joint (counts/rev) sets the position step always allowed (two counts);
+    ``jump_margin``: plausibility.jump_margin."""
 
     def __init__(self, cfg: WatchdogConfig, torque_limit: np.ndarray, period: float,
-                 joint_limits: np.ndarray | None = None):
+                 joint_limits: np.ndarray | None = None, encoder_counts: np.ndarray | None = None,
+                 jump_margin: float = 2.0):
         self.cfg = cfg
         self.period = period
         self.limit = np.asarray(torque_limit, dtype=float)
@@ -118,9 +166,14 @@ class Watchdogs:
             raise ConfigError(f"watchdogs.max_tracking_error: {len(cfg.max_tracking_error)} values given, "
                               f"the robot has {n} joints")
         self.e_max = np.array(cfg.max_tracking_error) if cfg.max_tracking_error else np.full(n, np.inf)
-        self.last_stamp = np.nan
-        self.stale = 0
-        self.sat_ticks = np.zeros(self.limit.shape[0], dtype=np.int64)
+        counts = np.full(n, 2.0 ** 32) if encoder_counts is None else np.asarray(encoder_counts, dtype=float)
+        self.quantum = 2.0 * 2.0 * np.pi / counts
+        self.jump_margin = jump_margin
+        self.q_prev = np.zeros(n)
+        self.stamp_prev = np.zeros(n)
+        self.stale = np.zeros(n, dtype=np.int64)
+        self.first = True
+        self.sat_ticks = np.zeros(n, dtype=np.int64)
         self.sat_limit_ticks = max(1, int(round(cfg.saturation_time / period)))
         self.gap_periods = command_gap_periods(cfg.max_command_gap, period)
         self.overrun_level = 0
@@ -130,27 +183,40 @@ class Watchdogs:
         self.warning_count = 0
 
     def warmup(self) -> None:
-        """Compile the torque check on scratch data."""
-        zeros = np.zeros(self.limit.shape[0])
-        _watch(zeros, zeros, np.zeros((zeros.shape[0], 4)), self.joint_limits, self.e_max, zeros, self.limit,
-               np.zeros_like(self.sat_ticks), self.sat_limit_ticks)
+        """Compile both checks on scratch data; changes nothing."""
+        n = self.limit.shape[0]
+        zeros, counts = np.zeros(n), np.zeros(n, dtype=np.int64)
+        _check_measurement(zeros, zeros, zeros, zeros.copy(), zeros.copy(), counts, self.joint_limits,
+                           self.jump_margin, self.quantum, True, self.cfg.stale_ticks, self.period)
+        _check_command(zeros, np.zeros((n, 4)), zeros, self.e_max, self.limit, counts.copy(), self.sat_limit_ticks)
 
-    def check_tick(self, k: int, t: float, meas, ref: np.ndarray, tau_cmd: np.ndarray, controller,
-                   driver) -> Fault | None:
-        """Checks on what was read and on the controller's answer, before it is written."""
+    def resume(self) -> None:
+        """The drives are enabled (again): what was counted while they were off does not carry over."""
+        self.first = True
+        self.stale[:] = 0
+        self.sat_ticks[:] = 0
+        self.overrun_level = 0
+        self.overruns_in_row = 0
+
+    def check_measurement(self, k: int, t: float, meas, driver, periods: int = 1) -> Fault | None:
+        """Checks on what was read, before the controller sees it (module doc); ``periods`` of the
+        loop passed since the last reading (1, or more after skipped periods)."""
         if driver.fault is not None:
             return Fault("driver_fault", k, t, driver.fault)
-        stamp = meas.stamp[0]
-        if stamp == self.last_stamp:
-            self.stale += 1
-            if self.stale >= self.cfg.stale_ticks:
-                return Fault("stale_measurement", k, t, f"measurement timestamp stuck at {stamp:.6f} s "
-                             f"for {self.stale} ticks")
-        else:
-            self.stale = 0
-            self.last_stamp = stamp
-        code = _watch(meas.q, meas.dq, ref, self.joint_limits, self.e_max, tau_cmd, self.limit, self.sat_ticks,
-                      self.sat_limit_ticks)
+        elapsed = periods * self.period
+        code = _check_measurement(meas.q, meas.dq, meas.stamp, self.q_prev, self.stamp_prev, self.stale,
+                                  self.joint_limits, self.jump_margin, self.quantum, self.first,
+                                  self.cfg.stale_ticks, elapsed)
+        fault = self._explain(code, k, t, meas, elapsed=elapsed) if code else None
+        self.q_prev[:] = meas.q
+        self.stamp_prev[:] = meas.stamp
+        self.first = False
+        return fault
+
+    def check_command(self, k: int, t: float, meas, ref: np.ndarray, tau_cmd: np.ndarray,
+                      controller) -> Fault | None:
+        """Checks on the controller's answer, before it is written (module doc)."""
+        code = _check_command(meas.q, ref, tau_cmd, self.e_max, self.limit, self.sat_ticks, self.sat_limit_ticks)
         if code:
             fault = self._explain(code, k, t, meas, ref, tau_cmd)
             if fault.reason != "saturation" or self.cfg.saturation_action == "fault":
@@ -162,8 +228,8 @@ class Watchdogs:
             return Fault("nonfinite_state", k, t, "controller weights or covariances are not finite")
         return None
 
-    def _explain(self, code: int, k: int, t: float, meas, ref, tau_cmd) -> Fault:
-        """The Fault for a code of :func:`_watch` (built only when something tripped)."""
+    def _explain(self, code: int, k: int, t: float, meas, ref=None, tau_cmd=None, elapsed=0.0) -> Fault:
+        """The Fault for a code of the kernels (built only when something tripped)."""
         kind, j = divmod(code, 1000)
         i = j - 1
         lim = self.joint_limits[i]
@@ -178,6 +244,13 @@ class Watchdogs:
             return Fault("joint_limit", k, t, f"angle {meas.q[i]:.4f} rad above q_max {lim[1]:g}", j)
         if kind == SPEED:
             return Fault("speed_limit", k, t, f"speed {meas.dq[i]:.4f} rad/s beyond dq_max {lim[2]:g}", j)
+        if kind == STALE:
+            return Fault("stale_measurement", k, t, f"reading's timestamp stuck at {meas.stamp[i]:.6f} s "
+                         f"for {self.stale[i]} ticks", j)
+        if kind == JUMP:
+            return Fault("implausible_measurement", k, t, f"angle {meas.q[i]:.6g} rad, speed {meas.dq[i]:.6g} "
+                         f"rad/s after {self.q_prev[i]:.6g} rad: a step dq_max {lim[2]:g} rad/s cannot make "
+                         f"in {elapsed:.4g} s", j)
         return Fault("tracking_error", k, t, f"tracking error {ref[i, 0] - meas.q[i]:.4g} rad beyond "
                      f"{self.e_max[i]:g}", j)
 

@@ -80,14 +80,11 @@ def bench_plant(cfg, backend: str, n: int) -> dict:
 def bench_tick(cfg, n: int) -> dict:
     """Whole ticks of the default run on the pymunk plant, timed one by one."""
     from rtctl.runtime.clock import SimulatedClock
-    from rtctl.runtime.loop import Loop
-    from rtctl.runtime.stats import TrackingStats
     cfg = replace(cfg, driver=Selected("pymunk", driver_class("pymunk").Options()))
     parts = runner.build(cfg)
     parts.controller.warmup()
     drv = parts.driver
-    loop = Loop(drv, parts.controller, parts.trajectory, parts.watchdogs, SimulatedClock(cfg.loop.period),
-                TrackingStats(drv.torque_limit, cfg.loop.period, n))
+    loop = runner.make_loop(parts, SimulatedClock(cfg.loop.period))
     loop.warmup()
     clock = time.perf_counter_ns
     samples = np.empty(n)

@@ -265,7 +265,7 @@ class CanServo(CyclicCanDriver):
             out.q[i] = s.angle(self._pos[i])
             out.dq[i] = s.velocity(self._vel[i])
         self.clean_cycle()
-        out.stamp[0] = self._sync_sent
+        out.stamp[:] = self._sync_sent
 
     # ================================================================ what completes a cycle
     def _complete(self) -> bool:

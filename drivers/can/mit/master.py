@@ -228,7 +228,7 @@ class MitServo(CyclicCanDriver):
             out.q[i] = self.sign[i] * (self._p[i] - self.offset[i])
             out.dq[i] = self.sign[i] * self._v[i]
         self.clean_cycle()
-        out.stamp[0] = time.monotonic()
+        out.stamp[:] = time.monotonic()
 
     # ================================================================ what completes a cycle
     def _complete(self) -> bool:
