@@ -325,6 +325,15 @@ def test_a_stop_command_waits_in_stopped_for_the_next_command(rig):
     assert not r.loop.finished and r.loop.state == STOPPED
 
 
+def test_a_stop_signal_during_an_operator_s_stop_lets_it_come_to_rest_then_ends_the_run(rig):
+    r = in_run(rig)
+    assert r.send(mb.STOP) == mb.ACCEPTED
+    r.tick(5)
+    r.loop.request_stop()                      # systemctl stop, while the arm is being stopped
+    r.until_not(STOPPING)
+    assert r.loop.state == STOPPED and r.loop.action == "ss1" and r.loop.finished
+
+
 def test_the_reference_is_continuous_from_run_into_a_requested_stop(rig):
     r = in_run(rig)
     r.loop.request_stop()
@@ -615,3 +624,17 @@ def test_the_faulting_tick_is_left_out_of_the_run_statistics(rig, joint, kind):
     assert r.stats.ticks == ticks == r.loop.fault.tick
     np.testing.assert_array_equal(r.stats.acc, acc)
     assert [j["rms"] for j in r.stats.joints()] == [j["rms"] for j in joints]
+
+
+@pytest.mark.parametrize("joint", [1, 2])
+def test_a_stale_joint_keeps_its_last_command_while_the_other_is_controlled_on_fresh_data(rig, joint):
+    r = rig(*LIMITS, "watchdogs.stale_ticks=3", plant=misbehaving(joint, BAD_FROM, frozen))
+    r.tick(BAD_FROM)                            # ticks 0 .. BAD_FROM - 1 fresh
+    r.tick(2)                                   # two stale readings of `joint`, within stale_ticks
+    i, other = joint - 1, 2 - joint
+    commands = np.array(r.command)
+    assert commands[-1, i] == commands[-2, i] == commands[-3, i]     # held at the last fresh tick's
+    assert commands[-1, other] != commands[-2, other]                # recomputed every tick
+    assert r.loop.fault is None
+    r.tick()
+    assert r.loop.fault.reason == "stale_measurement" and r.loop.fault.joint == joint

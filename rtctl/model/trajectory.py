@@ -347,6 +347,13 @@ TRAJECTORIES = {
 (with ``type``, ``per_joint`` and ``build``), its Trajectory and a line here."""
 
 
+def warm_up_playable(n_joints: int, period: float) -> None:
+    """Compile the kernels of every trajectory type an operator may ``play`` (all but table, whose
+    file the daemon does not read), so that building one while the loop runs compiles nothing."""
+    PaperTrajectory(joints=(PaperJoint(b=0.0, c=0.0, d=0.0, omega=0.0),) * n_joints).build(n_joints, period).warmup()
+    SetpointTrajectory(q=(0.0,) * n_joints).build(n_joints, period).warmup()
+
+
 def build_trajectory(cfg, n_joints: int, period: float, key: str = "trajectory") -> Trajectory:
     """The Trajectory for config section ``cfg`` on a robot of ``n_joints`` at ``period`` (s).
 

@@ -1,10 +1,9 @@
 """``rtctl ctl``: an operator's commands to the running daemon, over a Unix socket.
 
-Until now nobody could command the daemon: it played its trajectory and its
-status socket is read-only.  The command socket (``commands.socket``) lets an
-operator hold, start, stop, move, play, reset and ask for the status, without
-letting a client cost the loop its deadline, or a wrong request change
-anything.
+The command socket (``commands.socket``; the status socket stays read-only)
+lets an operator hold, start, stop, move, play, reset and ask for the status,
+without letting a client cost the loop its deadline, or a wrong request
+change anything.
 
 Who may connect.  The socket is made by the rules of the status socket
 (rtctl.runtime.unixsocket: a file-system path, only a stale socket replaced,
@@ -78,7 +77,6 @@ import selectors
 import socket
 import struct
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from rtctl.model.errors import ConfigError, RtctlError
@@ -190,33 +188,6 @@ def check_pose(q, limits) -> list[float]:
     return pose
 
 
-class _YamlText(os.PathLike):
-    """YAML text held in an anonymous memory file (memfd), as a path the bounded YAML reader
-    opens (``/proc/self/fd/N``) and names by the client's ``name`` in its messages: the run
-    files' reader, limits and line numbers, for text that never was a file."""
-
-    def __init__(self, fd: int, name: str):
-        self.fd, self.name = fd, name
-
-    def __fspath__(self) -> str:
-        return f"/proc/self/fd/{self.fd}"
-
-    def __str__(self) -> str:
-        return self.name
-
-
-@contextmanager
-def _yaml_text(text: str, name: str):
-    fd = os.memfd_create("rtctl-play", os.MFD_CLOEXEC)
-    try:
-        data = memoryview(text.encode("utf-8", "surrogatepass"))
-        while data:
-            data = data[os.write(fd, data):]
-        yield _YamlText(fd, name)
-    finally:
-        os.close(fd)
-
-
 def play_name(name) -> str:
     """The client's file name as messages show it: its last part, printable, at most 80 characters."""
     if not isinstance(name, str) or not name:
@@ -232,12 +203,11 @@ def build_play(text, name: str, n_joints: int, period: float):
     # here, not at the top: the client imports this module and must not import the kernels
     from rtctl.model.schema import Choice, build, format_path
     from rtctl.model.trajectory import TRAJECTORIES, build_trajectory
-    from rtctl.runtime.config import Source, read_yaml
+    from rtctl.runtime.config import Source, parse_yaml
     if not isinstance(text, str):
         raise RtctlError(f"play: trajectory must be the YAML text of a trajectory section, got {type(text).__name__}")
     src, top = Source(), ("trajectory",)
-    with _yaml_text(text, name) as path:
-        tree = read_yaml(path, top, src)
+    tree = parse_yaml(text, name, top, src)
     where = _file_key(tree, top)
     if where is not None:
         raise RtctlError(f"{src.location(where)}{format_path(where)}: the daemon reads no file an operator "

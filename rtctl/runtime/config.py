@@ -79,7 +79,8 @@ class WatchdogConfig:
     saturation_action: str = param("warn", doc="what long saturation does", choices=("warn", "fault"))
     max_tracking_error: tuple[float, ...] = param((), doc="per joint bound on |q_ref - q|; empty: no bound",
                                                   unit="rad", gt=0, le=100.0)
-    stale_ticks: int = param(3, doc="a measurement whose timestamp has not advanced for this many ticks faults",
+    stale_ticks: int = param(3, doc="a joint whose reading's timestamp has not advanced for this many ticks faults; "
+                                    "until then it keeps its last command (1: fault at the first stale reading)",
                              ge=1, le=10**9)
 
 
@@ -214,7 +215,15 @@ def read_yaml(path: Path, prefix: tuple, src: Source, named_at: str = "") -> Any
     what :class:`_Composer` refuses.
     """
     name = printable(str(path))    # a path may hold a newline; the message is one line
-    text = _read_text(path, name, named_at)
+    return parse_yaml(_read_text(path, name, named_at), name, prefix, src, named_at)
+
+
+def parse_yaml(text: str, name: str, prefix: tuple, src: Source, named_at: str = "") -> Any:
+    """YAML ``text`` (the content of what messages call ``name``) as :func:`read_yaml` reads a
+    file: the same composer and bounds (MAX_FILE_BYTES, MAX_DEPTH, MAX_ALIAS_NODES), locations
+    recorded in ``src``; for text that never was a file (an operator's ``play``)."""
+    if len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
+        raise ConfigError(f"{named_at}{name}: larger than {MAX_FILE_BYTES} bytes: not a config file")
     try:
         value = _Composer(name, prefix, src.where).compose(text)
     except yaml.YAMLError as exc:

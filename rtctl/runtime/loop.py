@@ -9,7 +9,8 @@ Every tick k, in this order:
      command (the mailbox), a stop request (a signal);
   4. evaluate the reference for tick k (rtctl.runtime.motion: a hold, a
      profile, the trajectory);
-  5. compute the torque command (the controller) and check it (the watchdogs:
+  5. compute the torque command (the controller; a joint whose reading is stale,
+     but not yet for watchdogs.stale_ticks, keeps its last command) and check it (the watchdogs:
      a non-finite torque, the tracking error, a long-saturated command, a
      non-finite controller state), and the telemetry writer's flag (a write
      that failed, e.g. a full disk); then write it (the driver clamps it);
@@ -150,6 +151,15 @@ def _at_rest(dq, rest_speed):
 
 
 @njit(cache=True)
+def _hold_stale(tau_cmd, last, stale):
+    """A joint whose reading is stale keeps its last command: the controller's answer to data that is
+    not fresh is not written (the reading itself faults at watchdogs.stale_ticks)."""
+    for i in range(tau_cmd.shape[0]):
+        if stale[i] > 0:
+            tau_cmd[i] = last[i]
+
+
+@njit(cache=True)
 def _moved(q, q0, bound):
     """True if any joint moved farther than ``bound`` (rad) from ``q0``."""
     for i in range(q.shape[0]):
@@ -238,6 +248,7 @@ class Loop:
         self.watchdogs.warmup()
         _at_rest(self.meas.dq, 1.0)
         _moved(self.meas.q, self.rest_from, 1.0)
+        _hold_stale(self.tau_cmd, self.tau_cmd.copy(), self.watchdogs.stale)
         _offset(self.meas.q, self.ref, 1.0)
         if self.telemetry is not None:
             block = np.zeros((1, len(self.telemetry.columns)))
@@ -298,6 +309,7 @@ class Loop:
             self.state = RUN
         if self.state in ENABLED:
             self.controller.step(meas.q, meas.dq, ref, tau_cmd)
+            _hold_stale(tau_cmd, driver.command, wd.stale)
             self._on_fault(wd.check_command(k, t, meas, ref, tau_cmd, self.controller), k)
         if self.telemetry is not None and self.telemetry.failed and not self.telemetry_lost:
             self._telemetry_failed(k, t)
@@ -347,10 +359,10 @@ class Loop:
         if self.ticks == 0:                    # before tick 0's write: nothing was commanded to stop from
             self._stop_now(Fault("stop_requested", k, t, "stop requested before the first command: torque "
                                  "off (STO)"), "sto")
-        elif self.state == STOPPING or self.requests.count > 1:
+        elif self.requests.count > 1:          # asked twice (SIGTERM, SIGINT): the operator wants it off now
             self._stop_now(Fault("stop_requested", k, t, "second stop request: torque off at once (STO)"),
                            "ss1_cut" if self.state == STOPPING else "sto")
-        else:
+        elif self.state != STOPPING:           # (a stop under way, an operator's or a fault's, goes on)
             self._begin_stop(k, Fault("stop_requested", k, t, "controlled stop (SS1) on request"))
 
     def _on_fault(self, fault: Fault | None, k: int) -> None:

@@ -54,7 +54,7 @@ from rtctl.control.base import Controller
 from rtctl.drivers import driver_class
 from rtctl.drivers.base import Driver
 from rtctl.model.errors import ConfigError, RtctlError
-from rtctl.model.trajectory import Trajectory, build_trajectory
+from rtctl.model.trajectory import Trajectory, build_trajectory, warm_up_playable
 from rtctl.runtime import weights
 from rtctl.runtime.clock import RealtimeClock, SimulatedClock
 from rtctl.runtime.config import RunConfig
@@ -255,6 +255,8 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
             if load_weights:
                 weights.load_weights(load_weights, controller)
             loop.warmup()
+            if commands:
+                warm_up_playable(driver.n_joints, period)    # `play` must compile nothing
         if realtime:
             supervisor = Supervisor(loop, notifier, log, os.path.expandvars(cfg.status.socket),
                                     command_path=commands, robot=cfg.robot, period=period)

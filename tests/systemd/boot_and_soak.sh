@@ -147,6 +147,8 @@ inside systemctl enable --now rtctl@arm 2>&1 | tee -a "$OUT/report.txt" || true
 
 show() { inside systemctl show -p ActiveState,SubState,Result,NRestarts,ExecMainStatus,MainPID rtctl@arm | paste -sd' '; }
 log "started: $(show)"
+# config/daemon.yaml starts in hold: an operator of the rtctl group starts the trajectory (docs/install.md)
+inside runuser -u rtctl -- /opt/rtctl/venv/bin/rtctl ctl arm start 2>&1 | tee -a "$OUT/report.txt" || true
 pid=$(inside systemctl show -p MainPID --value rtctl@arm)
 if [[ $pid != 0 ]]; then
     inside grep -E 'Max realtime priority|Max locked memory' "/proc/$pid/limits" | tee -a "$OUT/report.txt" || true
