@@ -104,6 +104,15 @@ def _plan(kind, q0, v0, a0, q1, v1, a1, vmax, amax, c):
 
 
 @njit(cache=True)
+def _standing(q0, c):
+    """c = standing still at q0; its duration, 0.0."""
+    for i in range(q0.shape[0]):
+        c[i, :] = 0.0
+        c[i, 0] = q0[i]
+    return 0.0
+
+
+@njit(cache=True)
 def plan_move(q0, q1, v1, a1, vmax, amax, c):
     """Duration (s) of the move from rest at q0 to (q1, v1, a1), c its coefficients; 0.0 when
     q0 == q1 and the target is at rest; -1.0 if no duration within MAX_DURATION fits."""
@@ -112,10 +121,7 @@ def plan_move(q0, q1, v1, a1, vmax, amax, c):
         if q0[i] != q1[i] or v1[i] != 0.0 or a1[i] != 0.0:
             moving = True
     if not moving:
-        for i in range(q0.shape[0]):
-            c[i, :] = 0.0
-            c[i, 0] = q0[i]
-        return 0.0
+        return _standing(q0, c)
     return _plan(0, q0, q0, q0, q1, v1, a1, vmax, amax, c)
 
 
@@ -129,10 +135,7 @@ def plan_stop(q0, v0, a0, amax, unlimited, c):
         if v0[i] != 0.0 or a0[i] != 0.0:
             moving = True
     if not moving:
-        for i in range(q0.shape[0]):
-            c[i, :] = 0.0
-            c[i, 0] = q0[i]
-        return 0.0
+        return _standing(q0, c)
     return _plan(1, q0, v0, a0, q0, q0, q0, unlimited, amax, c)
 
 

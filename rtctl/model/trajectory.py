@@ -126,7 +126,8 @@ class PaperReference(Trajectory):
 # --- a constant set-point ----------------------------------------------------
 
 @njit(cache=True)
-def _setpoint_fill(q, out):
+def fill_at_rest(q, out):
+    """The reference of standing still at ``q``: a set-point, and the loop's hold (rtctl.runtime.motion)."""
     for i in range(out.shape[0]):
         out[i, REF_Q] = q[i]
         out[i, REF_DQ] = 0.0
@@ -152,7 +153,7 @@ class SetpointReference(Trajectory):
         self._q = np.array(cfg.q, dtype=float)
 
     def evaluate(self, k: int, out: np.ndarray) -> None:
-        _setpoint_fill(self._q, out)
+        fill_at_rest(self._q, out)
 
 
 # --- a table of points, interpolated -----------------------------------------

@@ -29,7 +29,16 @@ from numba import njit
 
 from rtctl.model import profiles
 from rtctl.model.robot import Robot
-from rtctl.model.trajectory import LOOKAHEAD_TICKS, REF_AHEAD, REF_DDQ, REF_DQ, REF_Q, REF_WIDTH, Trajectory
+from rtctl.model.trajectory import (
+    LOOKAHEAD_TICKS,
+    REF_AHEAD,
+    REF_DDQ,
+    REF_DQ,
+    REF_Q,
+    REF_WIDTH,
+    Trajectory,
+    fill_at_rest,
+)
 from rtctl.runtime.config import MotionConfig
 
 HOLDING, PROFILE, TRAJECTORY = 0, 1, 2          # what is followed
@@ -45,15 +54,6 @@ def motion_limits(cfg: MotionConfig, robot: Robot) -> tuple[np.ndarray, np.ndarr
                 np.full(n, DEFAULT_DECELERATION))
     given = (cfg.max_speed, cfg.max_acceleration, cfg.max_deceleration)
     return tuple(np.array(g, dtype=float) if g else d for g, d in zip(given, defaults))
-
-
-@njit(cache=True)
-def _fill_hold(pose, out):
-    for i in range(pose.shape[0]):
-        out[i, REF_Q] = pose[i]
-        out[i, REF_DQ] = 0.0
-        out[i, REF_DDQ] = 0.0
-        out[i, REF_AHEAD] = pose[i]
 
 
 @njit(cache=True)
@@ -102,7 +102,7 @@ class Motion:
         profiles.plan_stop(self._q0, step, self._a0, self.deceleration, self._unlimited, c)
         profiles.stretch(profiles.MOVE, self._q0, self._v0, self._a0, step, self._v1, self._a1, 1.0, c)
         _fill_profile(c, 0.0, 0.0, ref)
-        _fill_hold(self._q0, ref)
+        fill_at_rest(self._q0, ref)
         _end_pose(c, 1.0, self._q1)
         self._q1[:] = 0.0
         self.trajectory.evaluate(0, ref)
@@ -170,7 +170,7 @@ class Motion:
         if self.mode == PROFILE and k >= self.begin + self.ticks:
             self.mode = TRAJECTORY if self.then_trajectory else HOLDING
         if self.mode == HOLDING:
-            _fill_hold(self.pose, out)
+            fill_at_rest(self.pose, out)
         elif self.mode == TRAJECTORY:
             self.trajectory.evaluate(k - self.trajectory_start, out)
         else:
