@@ -447,7 +447,7 @@ class Loop:
                                           "command"))
             code = mb.ACCEPTED                # stopped or faulted already: nothing to do
         elif kind == mb.RESET:
-            code = self._reset(state) if state == FAULT else mb.WRONG_STATE
+            code = self._reset() if state == FAULT else mb.WRONG_STATE
         elif kind == mb.HOLD:
             if state in (APPROACH, RUN):          # the reference comes to rest, and is held there
                 self.motion.stop(self.ref_tick, self.ref)
@@ -457,7 +457,7 @@ class Loop:
                 code = mb.ACCEPTED
             elif state == STOPPED:
                 code = self._enable_again(k)
-        elif kind in (mb.START, mb.MOVE, mb.PLAY) and (state == STOPPED or state == HOLD and self.motion.at_rest()):
+        elif kind in (mb.START, mb.MOVE, mb.PLAY) and (state == STOPPED or self._held(state)):
             code = mb.ACCEPTED if state == HOLD else self._enable_again(k)
             if code == mb.ACCEPTED:
                 code = self._go(k, kind)
@@ -466,20 +466,19 @@ class Loop:
                     self.state = STOPPED
         box.answer(code)
 
+    def _held(self, state: int) -> bool:
+        """In HOLD with the reference at rest (a hold from motion has come to rest)."""
+        return state == HOLD and self.motion.at_rest()
+
     def _go(self, k: int, kind: int) -> int:
-        """START, MOVE or PLAY from HOLD: approach the target from the held pose."""
+        """START, MOVE or PLAY from a hold at rest (self.ref is tick k - 1's, the held pose): approach
+        the target from it."""
         if kind == mb.MOVE:
-            self.motion.evaluate(k - 1, self.ref)
-            self.ref_tick = k - 1
             self.motion.approach(k - 1, self.ref, target=self.mailbox.pose)
             self.state = APPROACH
             return mb.ACCEPTED
         trajectory = self.mailbox.trajectory if kind == mb.PLAY else self.motion.configured
-        self.motion.evaluate(k - 1, self.ref)
-        self.ref_tick = k - 1
-        if not self._approach_trajectory(k, trajectory):
-            return mb.WRONG_STATE
-        return mb.ACCEPTED
+        return mb.ACCEPTED if self._approach_trajectory(k, trajectory) else mb.WRONG_STATE
 
     def _enable_again(self, k: int) -> int:
         """STOPPED -> HOLD: enable the drives again and hold where the arm is."""
@@ -501,7 +500,7 @@ class Loop:
         self.state = HOLD
         return mb.ACCEPTED
 
-    def _reset(self, state: int) -> int:
+    def _reset(self) -> int:
         """FAULT -> STOPPED when the fault's cause is gone; the fault stays in the record."""
         reason = self.fault.reason if self.fault else ""
         if reason == "driver_fault" or self.driver.fault is not None:
