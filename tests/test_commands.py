@@ -585,6 +585,7 @@ class SupervisedLoop(StandInLoop):
         self.ref = np.zeros((2, REF_WIDTH))
         self.driver = SimpleNamespace(applied=np.zeros(2))
         self.timing = TickTiming()
+        self.action, self.faults = None, []
 
 
 def test_the_supervisor_answers_a_command_between_its_polls_and_stops_at_once(tmp_path):

@@ -46,6 +46,7 @@ class TickingLoop:
 
     def __init__(self, state: int = RUN):
         self.ticks, self.state, self.fault = 0, state, None
+        self.action, self.faults = None, []
         self.watchdogs = SimpleNamespace(overruns=0)
         self.gate, self.held, self.done = threading.Event(), threading.Event(), threading.Event()
         self.gate.set()

@@ -56,6 +56,8 @@ def snapshot(loop, started_at: float, now: float) -> dict:
         "ticks": loop.ticks,
         "uptime_s": now - started_at,
         "fault": fault,
+        "last_stop": loop.action,                 # how the torque last came off (loop.ACTIONS), or None
+        "faults_latched": len(loop.faults),       # reset ones included
         "overruns": loop.watchdogs.overruns,
         "timing": loop.timing.summary(),
         "joints": [{"q_ref": float(ref[i, 0]), "q": float(meas.q[i]), "error": float(ref[i, 0] - meas.q[i]),
@@ -166,6 +168,8 @@ def _status_lines(s: dict):
     if s["fault"]:
         f = s["fault"]
         yield f"FAULT {f['reason']} at tick {f['tick']}: {f['detail']}"
+    if s.get("last_stop"):                    # a daemon older than the key has none
+        yield f"last stop: {s['last_stop']}"
     for name, t in s["timing"].items():
         if t["n"]:
             yield (f"{name:<11} p50 {_f(t['p50'], '9.1f')}  p99 {_f(t['p99'], '9.1f')}  "
