@@ -25,6 +25,7 @@ driver:
   heartbeat_timeout: 1.0        # s
   master_heartbeat_ms: 20
   drive_heartbeat_timeout_ms: 1000
+  disable_timeout: 1.0          # s the safe stop waits for the statuswords: generous too
 # The emulated drives' side: read by `rtctl emulate` (rtctl keys emulator), not by the daemon.
 emulator:
   command_latency: 0.0        # s of plant time from SYNC to a command acting

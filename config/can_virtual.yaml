@@ -8,6 +8,8 @@ driver:
   backend: can_servo
   bus: {interface: virtual, channel: rtctl_can}
   nodes: [1, 2]                 # shoulder, elbow
+  eds:                          # the drives' object dictionary: the set-up is checked against it first
+    - file: eds/rtctl_emulated_drive.eds
   # The drives act on a command when it arrives (RPDO transmission type 255): DNBS at
   # these gains does not stand the one-tick delay of next_sync (docs/can.md, figures).
   command_timing: on_arrival
@@ -17,6 +19,7 @@ driver:
   heartbeat_timeout: 1.0        # s
   master_heartbeat_ms: 20
   drive_heartbeat_timeout_ms: 1000
+  disable_timeout: 1.0          # s the safe stop waits for the statuswords: generous too
 # The emulated drives' side: read by `rtctl emulate` (rtctl keys emulator), not by the daemon.
 emulator:
   command_latency: 0.0        # s of plant time from SYNC to a command acting

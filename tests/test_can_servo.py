@@ -7,6 +7,7 @@ its own.  Deadlines are generous (VM stalls); no test asserts a timing.
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import signal
@@ -23,6 +24,7 @@ from hypothesis import strategies as st
 from rtctl.drivers.base import Measurement
 from rtctl.drivers.can.cia402 import codec as co
 from rtctl.drivers.can.cia402.master import CanServo, bus_kwargs
+from rtctl.drivers.can.cia402.setup import DriveLimits
 from rtctl.emulators.cia402 import DriveEmulator, inject_over_can
 from rtctl.model.errors import ConfigError, DriverError
 from rtctl.runtime import runner
@@ -34,6 +36,7 @@ from support import RTCTL, wait_for
 REPO = Path(__file__).resolve().parents[1]
 CAN_VIRTUAL = REPO / "config" / "can_virtual.yaml"
 CAN_UDP = REPO / "config" / "can_udp.yaml"
+CAN_GEARED = REPO / "config" / "can_geared.yaml"
 DEFAULT = REPO / "config" / "default.yaml"
 T = 0.0025
 _unique = itertools.count()
@@ -53,13 +56,14 @@ def udp_port() -> int:
 QUANTIZATION_RTOL = 0.06
 
 
-def can_run(*overrides, duration: float = 1.0, before=None):
-    """The paper's run through CAN on a virtual bus of its own; returns (summary, driver, emulator).
-    ``before(emulator)`` may inject something before the master opens the drives."""
+def can_run(*overrides, duration: float = 1.0, before=None, config: Path = CAN_VIRTUAL):
+    """The paper's run through CAN (``config``, a virtual-bus run file) on a virtual bus of its own;
+    returns (summary, driver, emulator).  ``before(emulator)`` may inject something before the
+    master opens the drives."""
     sets = [f"driver.bus.channel={channel()}", f"loop.duration={duration}", *overrides]
-    cfg = load_run(CAN_VIRTUAL, sets)
+    cfg = load_run(config, sets)
     parts = runner.build(cfg)
-    emulator = build_emulator(CAN_VIRTUAL, sets).start()
+    emulator = build_emulator(config, sets).start()
     try:
         if before:
             before(emulator)
@@ -68,6 +72,25 @@ def can_run(*overrides, duration: float = 1.0, before=None):
     finally:
         emulator.stop()
     return summary, parts.driver, emulator
+
+
+@contextlib.contextmanager
+def enabled_drives(*overrides, config: Path = CAN_VIRTUAL, before=None):
+    """A CanServo opened and enabled against ``config``'s emulated drives on a virtual bus of its own:
+    yields (driver, emulator); closes both."""
+    sets = [f"driver.bus.channel={channel()}", *overrides]
+    cfg = load_run(config, sets)
+    emulator = build_emulator(config, sets).start()
+    driver = CanServo(cfg.robot, cfg.loop.period, cfg.driver.params)
+    try:
+        if before:
+            before(emulator)
+        driver.open()
+        driver.enable()
+        yield driver, emulator
+    finally:
+        driver.close()
+        emulator.stop()
 
 
 def direct_run(*overrides, duration: float = 1.0) -> dict:
@@ -130,6 +153,11 @@ def test_open_configures_every_drive_over_sdo_and_starts_it():
         assert d.get(co.PRODUCER_HEARTBEAT) == 20
         assert d.get(co.CONSUMER_HEARTBEAT, 1) == (127 << 16) | 1000
         assert d.get(co.MAX_TORQUE) == 1000
+        assert d.get(co.CYCLE_PERIOD) == 2500                                    # us: the loop's period
+        assert (d.get(co.INTERPOLATION_PERIOD, 1), d.get(co.INTERPOLATION_PERIOD, 2)) == (25, -4)   # 25e-4 s
+        assert d.get(co.QUICK_STOP_OPTION) == 2                                  # not configured: left alone
+        # pre-operational, then Disable voltage before anything else
+        assert d.received[:2] == [("nmt", co.NMT_PRE_OPERATIONAL), ("sdo cw", co.CW_DISABLE_VOLTAGE)]
     assert "operation enabled" in driver.events
 
 
@@ -298,6 +326,7 @@ def test_a_fault_commanded_to_the_emulate_process_ends_the_run_over_udp_multicas
 
 
 def test_a_drive_faults_on_its_own_when_the_master_falls_silent():
+    """Its EMCY 0x8130 is a communication warning; the fault is its statusword, which names the EMCY."""
     sets = [f"driver.bus.channel={channel()}", "driver.drive_heartbeat_timeout_ms=50"]
     cfg = load_run(CAN_VIRTUAL, sets)
     emulator = build_emulator(CAN_VIRTUAL, sets).start()
@@ -308,7 +337,8 @@ def test_a_drive_faults_on_its_own_when_the_master_falls_silent():
         assert wait_for(lambda: all(d.state == co.FAULT for d in emulator.drives))     # no heartbeat: 50 ms
         assert all(d.get(co.ERROR_CODE) == co.EMCY_HEARTBEAT and d.joint_torque() == 0.0 for d in emulator.drives)
         driver.read(Measurement(driver.n_joints))
-        assert "EMCY" in driver.fault and "0x8130" in driver.fault
+        assert driver.fault.startswith("statusword fault: node 1 (joint 1)") and "last EMCY 0x8130" in driver.fault
+        assert driver.counters["emcy_0x8130"] >= 1
     finally:
         driver.close()
         emulator.stop()
@@ -319,15 +349,25 @@ def test_a_drive_faults_on_its_own_when_the_master_falls_silent():
 def idle_driver(arm_a):
     cfg = load_run(CAN_VIRTUAL, [f"driver.bus.channel={channel()}"])
     driver = CanServo(cfg.robot, T, cfg.driver.params)
-    driver.rated[:] = cfg.robot.torque_limits()
+    for i, limit in enumerate(cfg.robot.torque_limits()):        # as set-up finds emulated drives
+        driver._take_limits(i, DriveLimits(rated=float(limit), max_permille=1000, torque_limit=float(limit)))
     return driver
 
 
-def test_a_tpdo_of_the_wrong_length_is_counted_and_not_taken(idle_driver):
+def test_a_tpdo_shorter_than_its_mapping_is_counted_reported_and_not_taken(idle_driver):
     d = idle_driver
-    d._got, before = 0, d.counters["malformed"]
-    d._dispatch(can.Message(arbitration_id=0x181, data=bytes(5), is_extended_id=False), late=False)
-    assert d.counters["malformed"] == before + 1 and d._got == 0
+    d._got, before = 0, d.counters["tpdo_short"]
+    d._dispatch(can.Message(arbitration_id=0x181, data=bytes(4), is_extended_id=False), late=False)
+    assert d.counters["tpdo_short"] == before + 1 and d._got == 0
+    assert "TPDO1 of node 1 (joint 1): 4 bytes, its mapping needs 6" in d.events
+
+
+def test_a_tpdo_padded_beyond_its_mapping_is_taken_from_its_mapped_bytes(idle_driver):
+    d = idle_driver
+    d._got = 0
+    d._dispatch(can.Message(arbitration_id=0x282, data=co.tpdo2(2, -4000, 300)[1] + b"\xAA\xBB",
+                            is_extended_id=False), late=False)
+    assert d._got == 1 << 3 and d.torque_actual[1] == pytest.approx(300 * 15.0 / 1000)
 
 
 def test_a_frame_from_a_node_we_do_not_drive_is_counted_as_unexpected(idle_driver):
@@ -352,6 +392,8 @@ def test_a_late_tpdo_is_counted_and_not_taken(idle_driver):
 @example(can_id=0x282, data=co.tpdo2(2, -4000, -250)[1], late=False, error=False, remote=False)
 @example(can_id=0x182, data=co.tpdo1(2, 0x0218, 7)[1], late=True, error=False, remote=False)
 @example(can_id=0x281, data=bytes(5), late=False, error=False, remote=False)
+@example(can_id=0x181, data=co.tpdo1(1, 0x0237, 5)[1] + bytes(2), late=False, error=False, remote=False)
+@example(can_id=0x082, data=co.emcy(2, co.EMCY_ERROR_PASSIVE)[1], late=False, error=False, remote=False)
 @example(can_id=0x181, data=bytes(6), late=False, error=False, remote=True)
 @example(can_id=0x701, data=bytes((co.OPERATIONAL,)), late=False, error=False, remote=False)
 @example(can_id=0x702, data=bytes((0x33,)), late=False, error=False, remote=False)
@@ -370,10 +412,16 @@ def test_any_frame_is_counted_used_or_a_fault_never_a_crash(idle_driver, can_id,
     counted = d.counters - counted_before
     fn, node = co.function_of(can_id)
     joint = d.nodes.index(node) if node in d.nodes and not (error or remote) else None
-    taken = joint is not None and fn in ("tpdo1", "tpdo2") and len(data) == 6 and not late
+    taken = joint is not None and fn in ("tpdo1", "tpdo2") and len(data) >= 6 and not late   # padding is fine
     heartbeat = joint is not None and fn == "heartbeat" and len(data) == 1 and data[0] & 0x7F in co.NMT_STATE_NAMES
-    # counted in exactly one counter, once; or used: a TPDO in time, a drive's heartbeat (its time noted)
-    assert sum(counted.values()) == (0 if taken or heartbeat else 1), (msg, counted)
+    emcy = joint is not None and fn == "emcy" and len(data) == 8
+    code = int.from_bytes(data[:2], "little") if emcy else None
+    # counted in exactly one counter, once; or used: a TPDO in time, a drive's heartbeat (its time noted);
+    # an EMCY of ours in two: all EMCYs and its code's
+    if emcy:
+        assert counted == {"emcy": 1, f"emcy_0x{code:04X}": 1}, (msg, counted)
+    else:
+        assert sum(counted.values()) == (0 if taken or heartbeat else 1), (msg, counted)
     assert (d._got != 0) == taken, (msg, d._got)
     if taken and fn == "tpdo1":
         assert d._got == 1 << 2 * joint and d.statusword[joint] == int.from_bytes(data[:2], "little")
@@ -385,8 +433,8 @@ def test_any_frame_is_counted_used_or_a_fault_never_a_crash(idle_driver, can_id,
     else:                                            # nothing else touches what the drives reported
         assert d.statusword.tolist() == statusword.tolist()
         np.testing.assert_array_equal(d.torque_actual, torque)
-    # a fault: a bus-off error frame, or an EMCY with an error code from a drive of ours; nothing else
-    emcy_error = joint is not None and fn == "emcy" and len(data) == 8 and int.from_bytes(data[:2], "little") != 0
+    # a fault: a bus-off error frame, or an EMCY of a drive of ours whose class faults; nothing else
+    emcy_error = emcy and co.emcy_action(code) == co.EMCY_FAULT
     bus_off = error and bool(can_id & co.CAN_ERR_BUSOFF)
     one_error_faults = error and d.options.bus_error_limit <= 1
     assert (d.fault is not None) == (emcy_error or bus_off or one_error_faults), (msg, d.fault)

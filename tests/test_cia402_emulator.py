@@ -1,6 +1,7 @@
 """The CiA 402 drive emulator on a python-can virtual bus, spoken to frame by frame."""
 from __future__ import annotations
 
+import contextlib
 import itertools
 import time
 from collections import Counter
@@ -14,6 +15,8 @@ from hypothesis import strategies as st
 from rtctl.drivers.can.cia402 import codec as co
 from rtctl.emulators.cia402 import FAULT_KINDS, inject_over_can
 from rtctl.tools.emulate import build_emulator
+
+from support import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 CAN_VIRTUAL = REPO / "config" / "can_virtual.yaml"
@@ -50,16 +53,24 @@ class Client:
         self.bus.shutdown()
 
 
+@contextlib.contextmanager
+def rig_with(*overrides: str):
+    """An emulator of arm A's two drives (nodes 1, 2) on a virtual bus of its own, with ``overrides``
+    of the run file, and a client."""
+    channel = f"emu_test_{next(_channels)}_{time.monotonic_ns()}"
+    emulator = build_emulator(CAN_VIRTUAL, [f"driver.bus.channel={channel}", *overrides]).start()
+    client = Client(channel)
+    try:
+        yield emulator, client
+    finally:
+        client.close()
+        emulator.stop()
+
+
 @pytest.fixture
 def rig():
-    """An emulator of arm A's two drives (nodes 1, 2) on a virtual bus of its own, and a client."""
-    channel = f"emu_test_{next(_channels)}_{time.monotonic_ns()}"
-    sets = [f"driver.bus.channel={channel}"]
-    emulator = build_emulator(CAN_VIRTUAL, sets).start()
-    client = Client(channel)
-    yield emulator, client
-    client.close()
-    emulator.stop()
+    with rig_with() as both:
+        yield both
 
 
 def map_and_start(client: Client, node: int = 1, rpdo_type: int = 1) -> None:
@@ -193,6 +204,85 @@ def test_the_tpdos_report_position_in_counts_and_velocity_in_counts_per_second(r
     assert (pos, vel, torque) == (0, 0, 0)                          # at rest, hanging down, no torque
 
 
+def test_a_geared_drive_puts_ratio_times_efficiency_times_its_motor_torque_on_the_joint():
+    with rig_with("emulator.gear_ratio=[10, 1]", "emulator.gear_efficiency=[0.9, 1]",
+                  "emulator.rated_torque=[5, 15]", "emulator.max_torque_permille=3500") as (emulator, client):
+        map_and_start(client)
+        enable(client)
+        client.send(co.rpdo1(1, co.CW_ENABLE_OPERATION, 2000))
+        sync_tpdo1(client)                                                             # it acts at this SYNC
+        assert emulator.drives[0].joint_torque() == pytest.approx(2.0 * 5.0 * 10 * 0.9)   # 90 Nm at the joint
+        sync_tpdo1(client)
+        assert co.parse_tpdo2(0x281, client.expect(0x281))[1] == 2000                      # 0x6077: the motor's
+
+
+def test_the_rated_torque_defaults_to_the_joints_limit_over_the_gear():
+    with rig_with("emulator.gear_ratio=[10, 1]", "emulator.gear_efficiency=[0.9, 1]") as (_, client):
+        reply = client.sdo(co.sdo_upload(1, co.RATED_TORQUE, 0))
+        assert int.from_bytes(reply.data, "little") == round(150_000 / 9)         # mNm
+
+
+def test_padded_tpdos_are_8_bytes_with_the_mapped_bytes_first():
+    with rig_with("emulator.pad_tpdos=true") as (_, client):
+        map_and_start(client)
+        client.send(co.sync())
+        data = client.expect(0x181)
+        assert len(data) == 8 and co.parse_tpdo1(0x181, data[:6]) == (co.STATUSWORD_OF[co.SWITCH_ON_DISABLED], 0)
+
+
+def test_short_tpdos_lose_their_last_two_bytes():
+    with rig_with() as (emulator, client):
+        map_and_start(client)
+        emulator.inject("short_tpdo", joint=1)
+        client.send(co.sync())
+        assert (len(client.expect(0x181)), len(client.expect(0x281))) == (4, 4)
+
+
+def test_a_drive_refusing_enable_stays_switched_on():
+    with rig_with() as (emulator, client):
+        map_and_start(client)
+        emulator.inject("refuse_enable", joint=1)
+        enable(client)
+        assert co.drive_state(sync_tpdo1(client)[0]) == co.SWITCHED_ON
+
+
+@pytest.mark.parametrize("option, state", [(0, co.OPERATION_ENABLED), (1, co.FAULT), (2, co.SWITCH_ON_DISABLED),
+                                           (3, co.SWITCH_ON_DISABLED)])
+def test_nmt_stop_does_what_the_abort_connection_option_0x6007_says(option, state):
+    with rig_with(f"emulator.abort_connection_option={option}") as (emulator, client):
+        map_and_start(client)
+        enable(client)
+        client.send(co.nmt(co.NMT_STOP, 1))
+        drive = emulator.drives[0]
+        assert wait_for(lambda: drive.nmt == co.STOPPED)
+        assert drive.state == state
+        assert drive.received[-1] == ("nmt", co.NMT_STOP)
+
+
+def test_a_drive_records_what_it_received_repeats_once():
+    with rig_with() as (emulator, client):
+        map_and_start(client)
+        enable(client)
+        for _ in range(3):
+            client.send(co.rpdo1(1, co.CW_ENABLE_OPERATION, 0))
+            sync_tpdo1(client)
+        assert emulator.drives[0].received == [("nmt", co.NMT_START), ("cw", co.CW_SHUTDOWN),
+                                               ("cw", co.CW_SWITCH_ON), ("cw", co.CW_ENABLE_OPERATION)]
+
+
+def test_the_cycle_objects_are_there_unless_the_drive_lacks_them():
+    with rig_with("emulator.missing_objects=[0x60C2]") as (_, client):
+        assert client.write(1, co.CYCLE_PERIOD, 0, 2500, 4).kind == "download"
+        assert int.from_bytes(client.sdo(co.sdo_upload(1, co.CYCLE_PERIOD, 0)).data, "little") == 2500
+        assert client.write(1, co.INTERPOLATION_PERIOD, 1, 25, 1).abort_code == co.ABORT_NO_OBJECT
+
+
+def test_a_drive_with_a_fixed_interpolation_index_acknowledges_another_and_keeps_its_own():
+    with rig_with("emulator.interpolation_index=-3") as (_, client):
+        assert client.write(1, co.INTERPOLATION_PERIOD, 2, -4, 1).kind == "download"
+        assert client.sdo(co.sdo_upload(1, co.INTERPOLATION_PERIOD, 2)).data == (-3).to_bytes(1, "little", signed=True)
+
+
 # ------------------------------------------------------------------ faults on command
 def test_a_fault_commanded_over_sdo_puts_the_drive_in_fault_with_emcy(rig):
     emulator, client = rig
@@ -252,7 +342,7 @@ def test_a_scheduled_fault_happens_at_its_time(tmp_path):
 
 def test_fault_kinds_are_the_documented_ones():
     assert FAULT_KINDS == ("drop_tpdo", "delay_tpdo", "stop_heartbeat", "emcy", "fault", "bus_off",
-                           "leave_operational")
+                           "leave_operational", "short_tpdo", "refuse_enable")
 
 
 # ------------------------------------------------------------------ never a crash

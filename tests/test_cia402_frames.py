@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rtctl.drivers.can.cia402 import codec as co
+from rtctl.drivers.can.cia402.master import EmcyRule
 
 
 def hx(text: str) -> bytes:
@@ -42,6 +43,16 @@ def test_tpdo1_is_statusword_then_position_little_endian():
 
 def test_tpdo2_is_velocity_then_torque_actual():
     assert co.parse_tpdo2(0x282, hx("60 F0 FF FF 2C 01")) == (-4000, 300)
+
+
+def test_a_tpdo_padded_beyond_its_mapping_parses_from_its_mapped_bytes():
+    assert co.parse_tpdo1(0x181, hx("37 02 E8 03 00 00 55 AA")) == (0x0237, 1000)
+    assert co.parse_tpdo2(0x282, hx("60 F0 FF FF 2C 01 00")) == (-4000, 300)
+
+
+def test_a_tpdo_shorter_than_its_mapping_names_both_lengths():
+    with pytest.raises(co.FrameError, match="0x181: PDO of 4 bytes, its mapping needs 6"):
+        co.parse_tpdo1(0x181, hx("37 02 E8 03"))
 
 
 def test_an_expedited_upload_reply_carries_its_value():
@@ -85,6 +96,36 @@ def test_pdo_mapping_entries_are_index_subindex_bits():
     assert co.pdo_mapping_entry(0x6064, 0, 32) == 0x60640020
 
 
+# ------------------------------------------------------------------ EMCY classes
+@pytest.mark.parametrize("code, action", [
+    (0x0000, "ignore"),                                   # error reset / no error
+    (0x1000, "fault"), (0x2310, "fault"), (0x3210, "fault"), (0x4310, "fault"), (0x5530, "fault"),
+    (0x6100, "fault"), (0x7305, "fault"), (0x8611, "fault"), (0xFF00, "fault"), (0xFF42, "fault"),
+    (0x8110, "warn"), (0x8120, "warn"), (0x8130, "warn"), (0x8140, "warn"),      # communication
+    (0x8250, "fault"),                                    # RPDO time-out: the drive dropped its command
+    (0x9000, "fault"), (0xF001, "fault"), (0x0001, "fault"),                     # not a listed class: fault
+])
+def test_the_default_emcy_table_faults_on_the_drive_and_warns_on_communication(code, action):
+    assert co.emcy_action(code) == action
+
+
+def test_emcy_rules_are_tried_in_order_before_the_default_table():
+    rules = (EmcyRule(0x8120, 0xFFFF, "fault"), EmcyRule(0x8100, 0xFF00, "ignore"), EmcyRule(0x2300, 0xFF00, "warn"))
+    assert [co.emcy_action(c, rules) for c in (0x8120, 0x8110, 0x2310, 0x2110)] == ["fault", "ignore", "warn",
+                                                                                     "fault"]
+
+
+# ------------------------------------------------------------------ cycle objects
+@pytest.mark.parametrize("period, value, index", [
+    (0.0025, 25, -4), (0.001, 1, -3), (0.002, 2, -3), (0.0001, 1, -4), (0.00025, 25, -5), (1.0, 1, 0),
+    (0.0033333, 33, -4),                                  # no u8 holds it exactly: the nearest, 3.3 ms
+])
+def test_the_interpolation_period_is_value_times_ten_to_the_index(period, value, index):
+    assert co.interpolation_period(period) == (value, index)
+    if period != 0.0033333:
+        assert co.interpolation_seconds(value, index) == pytest.approx(period, rel=1e-12)
+
+
 # ------------------------------------------------------------------ CiA 402 state machine
 @pytest.mark.parametrize("statusword, state", [
     (0x0240, co.SWITCH_ON_DISABLED), (0x0231, co.READY_TO_SWITCH_ON), (0x0233, co.SWITCHED_ON),
@@ -124,7 +165,8 @@ def test_a_6_byte_frame_takes_103_bits_at_worst():
 # ------------------------------------------------------------------ malformed
 @pytest.mark.parametrize("parser, can_id, data", [
     (co.parse_tpdo1, 0x181, hx("37 02 E8 03 00")),
-    (co.parse_tpdo2, 0x281, hx("60 F0 FF FF 2C 01 00")),
+    (co.parse_tpdo2, 0x281, hx("60 F0 FF")),
+    (co.parse_tpdo2, 0x281, bytes(9)),                              # longer than a classic frame
     (co.parse_emcy, 0x081, hx("10 23")),
     (co.parse_heartbeat, 0x701, b""),
     (co.parse_sdo_reply, 0x581, hx("43 76 60")),                    # truncated SDO reply

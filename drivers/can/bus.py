@@ -157,7 +157,7 @@ class CyclicCanDriver(Driver):
                 continue
             misses[i] += 1
             self.counters[counter] += 1
-            if misses[i] >= limit:
+            if misses[i] >= limit and self.fault is None:     # the message is built once
                 self._latch_fault(self._miss_fault(i, misses[i]))
 
     # ================================================================ received frames

@@ -5,9 +5,29 @@ python-can interface) and runs the arm on the pymunk physics
 (:class:`rtctl.drivers.sim.pymunk_arm.PymunkArm`), the same physics as the direct
 ``pymunk`` backend.  Each drive (:class:`Cia402Drive`) answers NMT, expedited
 SDO, SYNC and its PDOs, produces heartbeat and EMCY, and enforces its own
-torque limit (0x6072, per-mille of the rated torque 0x6076) and its own command
-time-out: if no RPDO arrived for ``command_timeout`` seconds of SYNCs, its
-torque is zero.
+torque limit (0x6072, per-mille of the motor's rated torque 0x6076) and its own
+command time-out: if no RPDO arrived for ``command_timeout`` seconds of SYNCs,
+its torque is zero.  A drive may sit behind a gear (``emulator.gear_ratio``,
+``gear_efficiency``): its joint feels ratio * efficiency times the motor
+torque it speaks of, as the master assumes of its own gear keys; the two are
+configured apart, as a real drive's gear is not the master's config.
+
+What a drive does when NMT puts it in Stopped or Pre-operational from
+another state is its abort connection option code 0x6007
+(``emulator.abort_connection_option``): 0 no action (a drive left in
+Operation enabled stays there, torque on), 1 Fault, 2 Disable voltage, 3
+Quick stop (both: Switch on disabled).  The emulator applies it to NMT state
+changes only; a lost master heartbeat is a Fault (EMCY 0x8130) whatever it
+says.  Each drive records what it received (``received``: controlwords by
+RPDO or SDO, NMT commands, consecutive repeats once), for tests that check
+what a master sent on its way out.
+
+The drive's cycle objects 0x1006 and 0x60C2 are plain objects (they time
+nothing here); ``emulator.interpolation_index`` models a drive that keeps
+0x60C2:2 at one index and acknowledges writes of another without taking them,
+and ``emulator.missing_objects`` drives without some objects (an SDO abort
+0x06020000).  ``emulator.pad_tpdos`` pads every TPDO to 8 bytes, as
+CANopenNode and several drives do.
 
 Timing, per SYNC, while any drive is Operational (the physics stands still
 otherwise): the plant advances one period with the torque held since the
@@ -24,7 +44,9 @@ process; from another process an SDO download to the drive's object 0x2001
 :func:`inject_over_can`): drop or delay TPDOs, stop the heartbeat, raise an
 EMCY, enter Fault, leave Operational, go bus-off (an error frame with the
 bus-off flag, then silence; python-can has no way to make a virtual
-controller bus-off).
+controller bus-off), send TPDOs 2 bytes short of their mapping, refuse
+Enable operation (staying in Switched on, as a drive with its STO input
+open).
 
 The arm moves only on SYNC: a period the master skips (a late real-time
 loop) is a SYNC not sent, and the emulated arm stands still for it, unlike a
@@ -50,7 +72,7 @@ import can
 import numpy as np
 
 from rtctl.drivers.can.cia402 import codec as co
-from rtctl.drivers.can.cia402.units import joint_scales
+from rtctl.drivers.can.cia402.units import gears, joint_scales
 from rtctl.drivers.sim.driver import MAX_SUBSTEPS
 from rtctl.emulators.bus import BusEmulator, check_fault_joints
 from rtctl.model.errors import ConfigError
@@ -58,7 +80,9 @@ from rtctl.model.robot import MAX_ANGLE, MAX_TORQUE, Robot
 from rtctl.model.schema import param
 
 TWO_PI = 2.0 * math.pi
-FAULT_KINDS = ("drop_tpdo", "delay_tpdo", "stop_heartbeat", "emcy", "fault", "bus_off", "leave_operational")
+# new kinds at the end: their index is the code written to 0x2000
+FAULT_KINDS = ("drop_tpdo", "delay_tpdo", "stop_heartbeat", "emcy", "fault", "bus_off", "leave_operational",
+               "short_tpdo", "refuse_enable")
 FAULT_CODES = {kind: i + 1 for i, kind in enumerate(FAULT_KINDS)}   # value written to 0x2000
 INJECT_INDEX, INJECT_PARAMETER_INDEX = 0x2000, 0x2001
 
@@ -71,7 +95,7 @@ class InjectedFault:
     joint: int = param(1, doc="the joint whose drive misbehaves, from 1", ge=1, le=127)   # CANopen's node ids
     # times <= 1e7 s, loop.duration's bound; a TPDO delay <= 1 s, what the emulator applies at most
     at: float = param(0.0, doc="when, in SYNC periods since the first step of the plant", unit="s", ge=0, le=1e7)
-    duration: float = param(0.0, doc="drop_tpdo: how long (0: for ever)", unit="s", ge=0, le=1e7)
+    duration: float = param(0.0, doc="drop_tpdo, short_tpdo: how long (0: for ever)", unit="s", ge=0, le=1e7)
     delay: float = param(0.0, doc="delay_tpdo: how late each TPDO is sent", unit="s", ge=0, le=1.0)
     code: int = param(co.EMCY_GENERIC, doc="emcy, fault: the EMCY error code (fault with 0: no EMCY, the "
                                            "statusword alone tells)", ge=0, le=0xFFFF)
@@ -81,9 +105,23 @@ class InjectedFault:
 class EmulatorOptions:
     """The ``emulator`` section of a ``can_servo`` run file: the drives' side, used only by ``rtctl emulate``."""
 
-    rated_torque: tuple[float, ...] = param((), doc="rated torque 0x6076 per drive; empty: the robot's "
-                                                    "torque limits", unit="Nm", gt=0, le=MAX_TORQUE)
+    rated_torque: tuple[float, ...] = param((), doc="the motor's rated torque 0x6076 per drive; empty: the "
+                                                    "robot's torque limits over the gear (ratio x efficiency)",
+                                            unit="Nm", gt=0, le=MAX_TORQUE)
     max_torque_permille: int = param(1000, doc="the drives' own torque limit 0x6072 at power-on", ge=0, le=65535)
+    gear_ratio: tuple[float, ...] = param((), doc="per drive, motor revolutions per joint revolution: the joint "
+                                                  "feels ratio x efficiency x the motor's torque; empty: all 1",
+                                          ge=1e-3, le=1e4)
+    gear_efficiency: tuple[float, ...] = param((), doc="per drive, of its gear; empty: all 1", ge=0.01, le=1.0)
+    abort_connection_option: int = param(2, doc="0x6007 at power-on: what a drive does when NMT stops it or "
+                                                "makes it pre-operational (0 nothing, 1 Fault, 2 Disable voltage, 3 Quick stop)",
+                                         choices=(0, 1, 2, 3))
+    pad_tpdos: bool = param(False, doc="pad every TPDO to 8 bytes (CANopenNode and several drives do)")
+    missing_objects: tuple[int, ...] = param((), doc="object indices the drives lack (an SDO abort 0x06020000), "
+                                                     "e.g. [0x60C2]", ge=0x1000, le=0xFFFF)
+    interpolation_index: int | None = param(None, doc="a drive that keeps 0x60C2:2 at this index (many take only "
+                                                      "-3, ms) and acknowledges writes of another without taking "
+                                                      "them; null: it takes what is written", ge=-128, le=127)
     command_timeout: float = param(0.05, doc="a drive zeroes its torque when no RPDO came for this long "
                                              "(counted in SYNC periods)", unit="s", gt=0,
                                    le=60.0)   # a dead master; counted in periods (1e308 overflowed the count)
@@ -103,12 +141,21 @@ class Cia402Drive:
     every handler returns the frames to send (a list of ``(cob_id, data)``)."""
 
     def __init__(self, node: int, scale, rated_torque_nm: float, max_torque_permille: int,
-                 command_timeout_syncs: int):
+                 command_timeout_syncs: int, torque_gain: float = 1.0, abort_connection_option: int = 2,
+                 pad_tpdos: bool = False, missing_objects: tuple[int, ...] = (),
+                 interpolation_index: int | None = None):
         self.node = node
-        self.scale = scale                # a rtctl.drivers.can.cia402.units.JointScale
+        self.scale = scale                # a rtctl.drivers.can.cia402.units.JointScale (counts, direction)
+        self.torque_gain = torque_gain    # joint Nm per motor Nm: gear ratio x efficiency
         self.timeout_syncs = command_timeout_syncs
+        self.pad_tpdos = pad_tpdos
+        self.interpolation_index = interpolation_index
         self.od: dict[tuple[int, int], list] = {}     # (index, sub) -> [value, size, signed, writable]
-        self._build_od(rated_torque_nm, max_torque_permille)
+        self._build_od(rated_torque_nm, max_torque_permille, abort_connection_option)
+        for key in [key for key in self.od if key[0] in missing_objects]:
+            del self.od[key]
+        self.received: list[tuple[str, int]] = []    # ("cw", controlword) / ("sdo cw", ...) / ("nmt", command)
+        self.enable_refused = False       # refuse_enable: Enable operation is not taken
         self.nmt = co.PRE_OPERATIONAL
         self.state = co.SWITCH_ON_DISABLED
         self.torque_permille = 0          # actuated target torque
@@ -124,11 +171,12 @@ class Cia402Drive:
         self._velocity_counts = 0
 
     # -- object dictionary ---------------------------------------------------------
-    def _build_od(self, rated_nm: float, max_permille: int) -> None:
+    def _build_od(self, rated_nm: float, max_permille: int, abort_option: int) -> None:
         def add(index, sub, value, size, signed=False, writable=True):
             self.od[(index, sub)] = [value, size, signed, writable]
         add(co.DEVICE_TYPE, 0, 0x0002_0000 | co.PROFILE_402, 4, writable=False)
         add(co.ERROR_REGISTER, 0, 0, 1, writable=False)
+        add(co.CYCLE_PERIOD, 0, 0, 4)
         add(co.CONSUMER_HEARTBEAT, 0, 1, 1, writable=False)
         add(co.CONSUMER_HEARTBEAT, 1, 0, 4)
         add(co.PRODUCER_HEARTBEAT, 0, 0, 2)
@@ -141,9 +189,11 @@ class Cia402Drive:
                 add(base + i, 0, 0, 1)
                 for sub in range(1, 9):
                     add(base + i, sub, 0, 4)
+        add(co.ABORT_CONNECTION_OPTION, 0, abort_option, 2, signed=True)
         add(co.ERROR_CODE, 0, 0, 2, writable=False)
         add(co.CONTROLWORD, 0, 0, 2)
         add(co.STATUSWORD, 0, co.STATUSWORD_OF[co.SWITCH_ON_DISABLED], 2, writable=False)
+        add(co.QUICK_STOP_OPTION, 0, 2, 2, signed=True)
         add(co.MODES_OF_OPERATION, 0, 0, 1, signed=True)
         add(co.MODES_OF_OPERATION_DISPLAY, 0, 0, 1, signed=True, writable=False)
         add(co.POSITION_ACTUAL, 0, 0, 4, signed=True, writable=False)
@@ -152,6 +202,9 @@ class Cia402Drive:
         add(co.MAX_TORQUE, 0, max_permille, 2)
         add(co.RATED_TORQUE, 0, int(round(rated_nm * 1000)), 4, writable=False)
         add(co.TORQUE_ACTUAL, 0, 0, 2, signed=True, writable=False)
+        add(co.INTERPOLATION_PERIOD, 0, 2, 1, writable=False)
+        add(co.INTERPOLATION_PERIOD, 1, 1, 1)
+        add(co.INTERPOLATION_PERIOD, 2, -3, 1, signed=True)
         add(INJECT_INDEX, 0, 0, 1)
         add(INJECT_PARAMETER_INDEX, 0, 0, 4)
 
@@ -166,13 +219,21 @@ class Cia402Drive:
         return self.get(co.RATED_TORQUE) / 1000.0
 
     def joint_torque(self) -> float:
-        """The torque this drive puts on its joint now, Nm."""
-        if self.state != co.OPERATION_ENABLED or self.nmt != co.OPERATIONAL:
+        """The torque this drive puts on its joint now, Nm: its motor's through the gear, while in
+        Operation enabled (with 0x6007 = 0 also after NMT took it out of Operational)."""
+        if self.state != co.OPERATION_ENABLED:
             return 0.0
-        return self.scale.sign * self.torque_permille / 1000.0 * self.rated_nm
+        return self.scale.sign * self.torque_permille / 1000.0 * self.rated_nm * self.torque_gain
+
+    def _note(self, kind: str, value: int) -> None:
+        """What the drive received, consecutive repeats once (a controlword every SYNC is one entry)."""
+        entry = (kind, value)
+        if not self.received or self.received[-1] != entry:
+            self.received.append(entry)
 
     # -- NMT ---------------------------------------------------------------------------
     def on_nmt(self, command: int) -> list:
+        self._note("nmt", command)
         self.master_seen_at = None        # the heartbeat consumer starts again with the next heartbeat
         if command == co.NMT_START:
             self.nmt = co.OPERATIONAL
@@ -182,11 +243,24 @@ class Cia402Drive:
             self.nmt = co.PRE_OPERATIONAL
             self.master_seen_at = None
             return [co.heartbeat(self.node, co.BOOT_UP)]
-        # stopped or pre-operational: the PDOs stop, so the drive takes its torque off (0x1029 behaviour)
-        self.nmt = co.STOPPED if command == co.NMT_STOP else co.PRE_OPERATIONAL
-        self._torque_off(co.FAULT if self.state == co.FAULT else co.SWITCH_ON_DISABLED)
+        # stopped or pre-operational: the PDOs stop; what the drive does is its 0x6007
+        new = co.STOPPED if command == co.NMT_STOP else co.PRE_OPERATIONAL
+        changed, self.nmt = new != self.nmt, new
         self.events.append(f"nmt {co.NMT_STATE_NAMES[self.nmt]}")
+        if changed:
+            self._abort_connection()
         return []
+
+    def _abort_connection(self) -> None:
+        """The abort connection option code 0x6007: 0 no action, 1 Fault, 2 / 3 (and others) Switch on
+        disabled."""
+        option = self.od.get((co.ABORT_CONNECTION_OPTION, 0), [2])[0]
+        if option == 0 or self.state == co.FAULT:
+            return
+        if option == 1:
+            self.enter_fault(0)                  # no EMCY: a drive out of Operational may not send one
+        else:
+            self._torque_off(co.SWITCH_ON_DISABLED)
 
     # -- SDO server ----------------------------------------------------------------------
     def on_sdo(self, can_id: int, data: bytes) -> list:
@@ -218,7 +292,10 @@ class Cia402Drive:
             # only cyclic synchronous torque is implemented; other modes display 0 (none)
             self._set(co.MODES_OF_OPERATION_DISPLAY, 0, mode if mode == co.CYCLIC_SYNC_TORQUE else 0)
         elif index == co.CONTROLWORD:
+            self._note("sdo cw", self.get(index))
             self._apply_controlword(self.get(index))
+        elif index == co.INTERPOLATION_PERIOD and sub == 2 and self.interpolation_index is not None:
+            self._set(index, 2, self.interpolation_index)     # acknowledged, not taken
         elif index == INJECT_INDEX:
             return self.inject(FAULT_KINDS[self.get(index) - 1] if 1 <= self.get(index) <= len(FAULT_KINDS)
                                else "", self.get(INJECT_PARAMETER_INDEX) / 1000.0)
@@ -235,6 +312,7 @@ class Cia402Drive:
             return False
         cw = values.get(co.CONTROLWORD, self.get(co.CONTROLWORD))
         torque = values.get(co.TARGET_TORQUE, self.get(co.TARGET_TORQUE))
+        self._note("cw", cw)
         self.latched = (cw, torque)
         if self.get(co.RPDO_COMM + number, 2) >= 254:
             self._apply_latched()
@@ -266,7 +344,8 @@ class Cia402Drive:
             cob = self.get(co.TPDO_COMM + i, 1)
             if cob & co.PDO_COB_INVALID or not 1 <= self.get(co.TPDO_COMM + i, 2) <= 240:
                 continue
-            out.append((cob & 0x7FF, self._pack(co.TPDO_MAP + i)))
+            data = self._pack(co.TPDO_MAP + i)
+            out.append((cob & 0x7FF, data.ljust(8, b"\0") if self.pad_tpdos else data))
         return out
 
     def actuate(self) -> list:
@@ -294,7 +373,8 @@ class Cia402Drive:
         self._set(co.CONTROLWORD, 0, cw)
         self._set(co.TARGET_TORQUE, 0, torque)
         self._apply_controlword(cw)
-        limit = self.get(co.MAX_TORQUE)
+        # a drive without 0x6072 (missing_objects) is limited by the int16 range alone
+        limit = self.get(co.MAX_TORQUE) if (co.MAX_TORQUE, 0) in self.od else co.INT16_MAX
         self.torque_permille = min(max(torque, -limit), limit) if self.state == co.OPERATION_ENABLED else 0
 
     # -- CiA 402 power state machine ---------------------------------------------------------
@@ -320,7 +400,7 @@ class Cia402Drive:
         elif cw & 0x8F == 0x07:                                # switch on / disable operation
             new = co.SWITCHED_ON if s in (co.READY_TO_SWITCH_ON, co.SWITCHED_ON, co.OPERATION_ENABLED) else s
         elif cw & 0x8F == 0x0F:                                # enable operation
-            ok = self.get(co.MODES_OF_OPERATION_DISPLAY) == co.CYCLIC_SYNC_TORQUE
+            ok = self.get(co.MODES_OF_OPERATION_DISPLAY) == co.CYCLIC_SYNC_TORQUE and not self.enable_refused
             new = co.OPERATION_ENABLED if ok and s in (co.READY_TO_SWITCH_ON, co.SWITCHED_ON,
                                                         co.OPERATION_ENABLED) else s
         else:
@@ -373,6 +453,10 @@ class Cia402Drive:
             return [co.emcy(self.node, co.EMCY_GENERIC)]
         elif kind == "fault":
             return self.enter_fault(co.EMCY_OVERCURRENT)
+        elif kind == "refuse_enable":
+            self.enable_refused = True
+            if self.state == co.OPERATION_ENABLED:
+                self._apply_controlword(co.CW_SWITCH_ON)       # the drive function goes off: Switched on
         elif kind == "leave_operational":
             self.nmt = co.PRE_OPERATIONAL
             self._torque_off(co.SWITCH_ON_DISABLED)
@@ -434,12 +518,18 @@ class DriveEmulator(BusEmulator):
                  bus: can.BusABC | None = None):
         n = robot.n_joints
         self.robot, self.period, self.drive_options, self.options = robot, period, drive_options, options
-        rated = options.rated_torque or tuple(float(v) for v in robot.torque_limits())
+        ratio, efficiency = gears(options.gear_ratio, options.gear_efficiency, n, "emulator")
+        gain = ratio * efficiency
+        rated = options.rated_torque or tuple(float(v) for v in robot.torque_limits() / gain)
         if len(rated) != n:
             raise ConfigError(f"emulator.rated_torque: {len(rated)} values for {n} joints")
+        if max(rated) * 1000.0 > 0xFFFF_FFFF:
+            raise ConfigError(f"emulator.rated_torque: {max(rated):g} Nm does not fit 0x6076 (UNSIGNED32 mNm)")
         timeout_syncs = max(1, int(math.ceil(options.command_timeout / period - 1e-9)))
         scales = joint_scales(robot, drive_options)
-        self.drives = [Cia402Drive(node, scale, rated[i], options.max_torque_permille, timeout_syncs)
+        self.drives = [Cia402Drive(node, scale, rated[i], options.max_torque_permille, timeout_syncs,
+                                   float(gain[i]), options.abort_connection_option, options.pad_tpdos,
+                                   options.missing_objects, options.interpolation_index)
                        for i, (node, scale) in enumerate(zip(drive_options.nodes, scales))]
         self.by_node = {d.node: d for d in self.drives}
         self.torque_limit = robot.torque_limits()
@@ -455,6 +545,7 @@ class DriveEmulator(BusEmulator):
         self._schedule = sorted(options.faults, key=lambda f: f.at)
         check_fault_joints(options.faults, n)
         self._drop_until: dict[int, float] = {}      # node -> step time until which its TPDOs are dropped
+        self._short_until: dict[int, float] = {}     # node -> step time until which its TPDOs are 2 bytes short
         self._delay: dict[int, float] = {}           # node -> s added before its TPDOs
         self._silent: set[int] = set()               # nodes gone bus-off
         self._next_heartbeat: dict[int, float] = {}
@@ -538,7 +629,10 @@ class DriveEmulator(BusEmulator):
             delay = self._delay.get(d.node, 0.0)
             if delay:
                 time.sleep(delay)                        # late on the bus: after the master's deadline
-            self._send(d.node, d.tpdos())
+            frames = d.tpdos()
+            if self._short_until.get(d.node, -1.0) >= t_step:
+                frames = [(cob_id, data[:-2]) for cob_id, data in frames]
+            self._send(d.node, frames)
         for i, d in enumerate(self.drives):
             self._send(d.node, d.actuate())
             self.tau_start[i] = d.joint_torque()
@@ -571,10 +665,12 @@ class DriveEmulator(BusEmulator):
         self.tau_end[:] = 0.0
         self._schedule = sorted(self.options.faults, key=lambda f: f.at)
         self._drop_until.clear()
+        self._short_until.clear()
         self._delay.clear()
         for d in self.drives:
             d.prev_counts = None
             d.heartbeat_on = True
+            d.enable_refused = False
 
     def periodic(self, now: float) -> None:
         """Heartbeats produced and consumed, on the wall clock."""
@@ -610,8 +706,9 @@ class DriveEmulator(BusEmulator):
     def _inject(self, f: InjectedFault) -> None:
         d = self.drives[f.joint - 1]
         t_step = self.steps * self.period
-        if f.kind == "drop_tpdo":
-            self._drop_until[d.node] = t_step + f.duration if f.duration > 0 else math.inf
+        if f.kind in ("drop_tpdo", "short_tpdo"):
+            until = self._drop_until if f.kind == "drop_tpdo" else self._short_until
+            until[d.node] = t_step + f.duration if f.duration > 0 else math.inf
         elif f.kind == "delay_tpdo":
             self._delay[d.node] = min(f.delay, 1.0)         # a longer stall would only hang the emulator
         elif f.kind == "bus_off":
@@ -635,7 +732,8 @@ class DriveEmulator(BusEmulator):
             kind, parameter = pending
             if kind in FAULT_KINDS:
                 joint = self.drives.index(drive) + 1
-                self._inject(InjectedFault(kind, joint, 0.0, duration=parameter if kind == "drop_tpdo" else 0.0,
+                self._inject(InjectedFault(kind, joint, 0.0,
+                                           duration=parameter if kind in ("drop_tpdo", "short_tpdo") else 0.0,
                                            delay=parameter if kind == "delay_tpdo" else 0.0))
 
     def _run_schedule(self) -> None:

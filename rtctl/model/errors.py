@@ -42,3 +42,11 @@ class BusConfigError(DriverError, ConfigError):
     """A CAN bus whose arguments python-can refuses: an interface it does not know, one whose
     library is missing (msgpack for udp_multicast), a bad argument.  The driver cannot open
     (a DriverError), and no retry mends it (a ConfigError): exit code 2."""
+
+
+class DriveMismatch(DriverError, ConfigError):
+    """A drive that answers but does not fit the run file: another device profile, no cyclic
+    synchronous torque mode, a torque range below the robot's limit, a cycle object it does not
+    take, an EDS that lacks what the set-up needs.  The driver cannot go on (a DriverError), and
+    no retry mends it (a ConfigError: the drive, its EDS or the config must change): exit code 2,
+    so the systemd unit does not restart into the same refusal every 20 s."""

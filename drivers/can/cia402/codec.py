@@ -18,8 +18,16 @@ The process data used by :mod:`rtctl.drivers.can.cia402.master` (little-endian, 
     TPDO2  velocity actual 0x606C i32 | torque actual 0x6077 i16      6 bytes
     RPDO1  controlword 0x6040 u16 | target torque 0x6071 i16          4 bytes
 
+A TPDO longer than its mapping (padded to 8 bytes, as CANopenNode and several
+drives send) parses from its mapped bytes; a shorter one is a FrameError
+saying both lengths.
+
 Units: position in encoder counts, velocity in the drive's velocity units,
-torques in per-mille of the rated torque 0x6076 (u32, mNm).
+torques in per-mille of the motor's rated torque 0x6076 (u32, mNm).
+
+EMCY error codes fall in the classes of CiA 301 (emergency error codes): :data:`EMCY_CLASSES`
+is the safe default of what each class means to the master (fault, warn,
+ignore), :func:`emcy_action` looks a code up.
 """
 from __future__ import annotations
 
@@ -50,13 +58,16 @@ NMT_STATE_NAMES = {BOOT_UP: "boot-up", STOPPED: "stopped", OPERATIONAL: "operati
 # -- object dictionary indices -----------------------------------------------------
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
+CYCLE_PERIOD = 0x1006                       # communication cycle period, u32, us
 CONSUMER_HEARTBEAT = 0x1016
 PRODUCER_HEARTBEAT = 0x1017
 RPDO_COMM, RPDO_MAP = 0x1400, 0x1600      # + PDO number - 1
 TPDO_COMM, TPDO_MAP = 0x1800, 0x1A00
+ABORT_CONNECTION_OPTION = 0x6007            # i16: what the drive does on bus-off, heartbeat loss, NMT stop
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
+QUICK_STOP_OPTION = 0x605A                  # i16: how Quick stop stops (0..8, CiA 402)
 MODES_OF_OPERATION = 0x6060
 MODES_OF_OPERATION_DISPLAY = 0x6061
 POSITION_ACTUAL = 0x6064
@@ -65,6 +76,7 @@ TARGET_TORQUE = 0x6071
 MAX_TORQUE = 0x6072
 RATED_TORQUE = 0x6076
 TORQUE_ACTUAL = 0x6077
+INTERPOLATION_PERIOD = 0x60C2               # sub 1 u8 value, sub 2 i8 index: value * 10^index s
 PROFILE_402 = 402                           # low 16 bits of 0x1000
 CYCLIC_SYNC_TORQUE = 10                     # 0x6060 value
 PDO_COB_INVALID = 0x8000_0000               # bit 31 of a PDO's COB-ID entry: PDO disabled
@@ -101,6 +113,7 @@ _UPLOAD_REPLY_SIZE = {0x4F: 1, 0x4B: 2, 0x47: 3, 0x43: 4}
 ABORT_UNSUPPORTED_ACCESS = 0x0601_0000
 ABORT_READ_ONLY = 0x0601_0002
 ABORT_NO_OBJECT = 0x0602_0000
+ABORT_NO_SUBINDEX = 0x0609_0011
 ABORT_LENGTH = 0x0607_0010
 ABORT_VALUE_RANGE = 0x0609_0030
 ABORT_COMMAND = 0x0504_0001
@@ -110,8 +123,31 @@ ABORT_STATE = 0x0800_0022                   # data cannot be transferred because
 EMCY_NO_ERROR = 0x0000
 EMCY_GENERIC = 0x1000
 EMCY_OVERCURRENT = 0x2310
+EMCY_ERROR_PASSIVE = 0x8120                 # CAN in error passive mode
 EMCY_HEARTBEAT = 0x8130                     # life guard / heartbeat error
 EMCY_PDO_TIMEOUT = 0x8250                   # RPDO time-out
+
+# What an EMCY means to the master, by CiA 301 error code class: (code, mask, action), the first
+# match of (code & mask) wins.  Faults: the power stage, the motor and its sensors, the device's
+# own hardware and software, following errors, device-specific codes, and whatever is not listed.
+EMCY_FAULT, EMCY_WARN, EMCY_IGNORE = "fault", "warn", "ignore"
+EMCY_ACTIONS = (EMCY_FAULT, EMCY_WARN, EMCY_IGNORE)
+EMCY_CLASSES = (
+    (0x0000, 0xFFFF, EMCY_IGNORE),          # error reset or no error
+    (0x1000, 0xFF00, EMCY_FAULT),           # generic error
+    (0x2000, 0xF000, EMCY_FAULT),           # current (0x2310: continuous over-current)
+    (0x3000, 0xF000, EMCY_FAULT),           # voltage (mains, DC link, output)
+    (0x4000, 0xF000, EMCY_FAULT),           # temperature
+    (0x5000, 0xF000, EMCY_FAULT),           # device hardware
+    (0x6000, 0xF000, EMCY_FAULT),           # device software
+    (0x7000, 0xF000, EMCY_FAULT),           # additional modules (sensors, encoders)
+    (0x8100, 0xFF00, EMCY_WARN),            # communication: CAN overrun 0x8110, error passive 0x8120,
+                                            # life guard / heartbeat 0x8130, recovered from bus-off 0x8140
+    (0x8200, 0xFF00, EMCY_FAULT),           # protocol: PDO not processed 0x8210, RPDO time-out 0x8250
+    (0x8600, 0xFF00, EMCY_FAULT),           # positioning controller: following error 0x8611
+    (0x9000, 0xFF00, EMCY_FAULT),           # external error
+    (0xFF00, 0xFF00, EMCY_FAULT),           # device specific
+)
 
 
 # ================================================================= NMT, SYNC, heartbeat
@@ -169,6 +205,18 @@ def parse_emcy(can_id: int, data: bytes) -> Emergency:
     _expect_len(can_id, data, 8)
     code, register = struct.unpack_from("<HB", data)
     return Emergency(code, register, bytes(data[3:8]))
+
+
+def emcy_action(code: int, rules=()) -> str:
+    """What EMCY ``code`` means: the first of ``rules`` (objects with ``code``, ``mask``, ``action``)
+    whose ``code & mask`` matches, else the first of :data:`EMCY_CLASSES`, else a fault."""
+    for rule in rules:
+        if code & rule.mask == rule.code & rule.mask:
+            return rule.action
+    for class_code, mask, action in EMCY_CLASSES:
+        if code & mask == class_code & mask:
+            return action
+    return EMCY_FAULT
 
 
 # ======================================================================== SDO
@@ -262,6 +310,8 @@ RPDO1_MAP = ((CONTROLWORD, 0, 16), (TARGET_TORQUE, 0, 16))
 _TPDO1 = struct.Struct("<Hi")
 _TPDO2 = struct.Struct("<ih")
 _RPDO1 = struct.Struct("<Hh")
+TPDO_SIZES = (_TPDO1.size, _TPDO2.size)     # the bytes TPDO1 and TPDO2 map
+MAX_DLC = 8                                 # classic CAN
 INT16_MIN, INT16_MAX = -32768, 32767
 
 
@@ -270,9 +320,9 @@ def tpdo1(node: int, statusword: int, position: int) -> tuple[int, bytes]:
 
 
 def parse_tpdo1(can_id: int, data: bytes) -> tuple[int, int]:
-    """(statusword, position actual in counts)."""
-    _expect_len(can_id, data, _TPDO1.size)
-    return _TPDO1.unpack(data)
+    """(statusword, position actual in counts); bytes beyond the mapped 6 are padding."""
+    _expect_mapped(can_id, data, _TPDO1.size)
+    return _TPDO1.unpack_from(data)
 
 
 def tpdo2(node: int, velocity: int, torque_permille: int) -> tuple[int, bytes]:
@@ -280,9 +330,10 @@ def tpdo2(node: int, velocity: int, torque_permille: int) -> tuple[int, bytes]:
 
 
 def parse_tpdo2(can_id: int, data: bytes) -> tuple[int, int]:
-    """(velocity actual in velocity units, torque actual in per-mille of rated torque)."""
-    _expect_len(can_id, data, _TPDO2.size)
-    return _TPDO2.unpack(data)
+    """(velocity actual in velocity units, torque actual in per-mille of rated torque); bytes beyond
+    the mapped 6 are padding."""
+    _expect_mapped(can_id, data, _TPDO2.size)
+    return _TPDO2.unpack_from(data)
 
 
 def rpdo1(node: int, controlword: int, torque_permille: int) -> tuple[int, bytes]:
@@ -295,6 +346,26 @@ def parse_rpdo1(can_id: int, data: bytes) -> tuple[int, int]:
     """(controlword, target torque in per-mille of rated torque)."""
     _expect_len(can_id, data, _RPDO1.size)
     return _RPDO1.unpack(data)
+
+
+# ================================================================ cycle objects
+def interpolation_period(period: float) -> tuple[int, int]:
+    """0x60C2 for ``period`` s: (value u8, index i8) with value * 10^index = period, the largest index
+    that holds it exactly (2.5 ms: 25, -4); a period no u8 holds exactly down to microseconds gets
+    the nearest value at the finest index that fits."""
+    for index in range(0, -7, -1):
+        value = period / 10.0 ** index
+        if round(value) <= 255 and abs(value - round(value)) <= 1e-9 * value and round(value) >= 1:
+            return round(value), index
+    for index in range(-6, 1):
+        if 1 <= round(period / 10.0 ** index) <= 255:
+            return round(period / 10.0 ** index), index
+    raise ValueError(f"0x60C2 cannot hold an interpolation period of {period!r} s")
+
+
+def interpolation_seconds(value: int, index: int) -> float:
+    """The period 0x60C2 (value, index) says, in s."""
+    return value * 10.0 ** index
 
 
 # ================================================================ CiA 402 state
@@ -355,3 +426,9 @@ def _mux(index: int, subindex: int) -> bytes:
 def _expect_len(can_id: int, data: bytes, n: int) -> None:
     if len(data) != n:
         raise FrameError(can_id, f"payload of {len(data)} bytes, expected {n}")
+
+
+def _expect_mapped(can_id: int, data: bytes, n: int) -> None:
+    """A PDO holds at least the ``n`` bytes its mapping needs, and no more than a classic frame."""
+    if not n <= len(data) <= MAX_DLC:
+        raise FrameError(can_id, f"PDO of {len(data)} bytes, its mapping needs {n}")
