@@ -12,6 +12,7 @@ latched fault, the way python-can's ``BusABC`` owns ``recv``'s time-out.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections import Counter
 
 import numpy as np
 from numba import njit
@@ -70,6 +71,8 @@ class Driver(ABC):
         self.applied = np.zeros(self.n_joints)   # torque acting from now to the next tick, Nm
         self.state = "closed"
         self._fault: str | None = None
+        self.events: list[str] = []              # what happened, in words (set-up notes, warnings): the summary's
+        self.counters: Counter = Counter()       # counted occurrences (frames, misses, EMCY codes)
 
     # -- lifecycle -----------------------------------------------------
     def open(self) -> None:

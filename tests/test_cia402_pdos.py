@@ -64,6 +64,9 @@ def test_an_informational_emcy_from_a_drive_that_stays_enabled_does_not_stop_the
     assert summary["faults"] == [] and summary["ticks"] == round(0.5 / T)
     assert "EMCY from node 1 (joint 1): EMCY code 0x8120, error register 0x01: warn" in driver.events
     assert driver.counters["emcy_0x8120"] == 1
+    # and the run's summary carries it, as the operator reads it afterwards (--summary-json)
+    assert "EMCY from node 1 (joint 1): EMCY code 0x8120, error register 0x01: warn" in summary["driver_events"]
+    assert summary["driver_counters"]["emcy_0x8120"] == 1
 
 
 def test_the_config_can_make_a_warning_a_fault():

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import time
 from abc import abstractmethod
-from collections import Counter
 
 import can
 
@@ -74,8 +73,6 @@ class CyclicCanDriver(Driver):
         super().__init__(robot, period, options)
         self.bus = bus
         self._own_bus = bus is None
-        self.counters: Counter = Counter()
-        self.events: list[str] = []
         self.last_malformed = ""
         self._misses = [0] * self.n_joints       # per joint, cycles in a row it was not in
         self._bus_error_limit = bus_error_limit

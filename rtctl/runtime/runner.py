@@ -70,6 +70,7 @@ from rtctl.runtime.telemetry import TelemetryWriter, columns_for
 from rtctl.runtime.watchdogs import Fault, Watchdogs
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+MAX_DRIVER_EVENTS = 200      # of the driver's events in the summary: an endless run must not grow it
 IGNORED_SIGNALS = (signal.SIGUSR1, signal.SIGUSR2, signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU)
 
 
@@ -344,6 +345,9 @@ def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, gra
         "safe_stop": {"action": result.action, "stop_ticks": result.stop_ticks},
         "state": STATE_NAMES[loop.state] if loop is not None else "stopped",
         "warnings": [w.as_dict() for w in parts.watchdogs.warnings],
+        # the driver's own record: set-up notes (a drive without 0x1006), warnings (an EMCY of class warn)
+        "driver_events": parts.driver.events[:MAX_DRIVER_EVENTS],
+        "driver_counters": dict(parts.driver.counters),
         "warning_count": parts.watchdogs.warning_count,
         "overruns": parts.watchdogs.overruns,
         "joints": loop.stats.joints(),
