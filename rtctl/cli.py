@@ -297,7 +297,7 @@ def cmd_run(args) -> int:
     cfg = runner.with_overrides(cfg, args.duration, args.realtime, args.telemetry)
     emit(f"rtctl run {path}", sys.stdout)      # emit: a closed stdout does not end the run
     summary = runner.execute(runner.build(cfg), started=_STARTED, load_weights=args.load_weights,
-                             save_weights=args.save_weights, stop=stop)
+                             save_weights=args.save_weights, stop=stop, progress=True)
     emit(format_report(summary), sys.stdout)
     if args.summary_json:
         write_json(args.summary_json, summary)

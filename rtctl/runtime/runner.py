@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from contextlib import contextmanager, nullcontext
@@ -62,6 +63,7 @@ from rtctl.runtime.loop import EXTRA_COLUMNS, Loop, LoopResult, StopRequests, li
 from rtctl.runtime.motion import Motion, motion_limits
 from rtctl.runtime.notify import Notifier
 from rtctl.runtime.output import emit
+from rtctl.runtime.progress import ProgressBar, wanted
 from rtctl.runtime.realtime import RealtimeSetup
 from rtctl.runtime.states import STATE_NAMES
 from rtctl.runtime.stats import TrackingStats
@@ -217,7 +219,8 @@ def signal_policy(stop: StopSignals):
 
 
 def execute(parts: Parts, started: float | None = None, load_weights: str | None = None,
-            save_weights: str | None = None, log=_log, stop: StopSignals | None = None) -> dict:
+            save_weights: str | None = None, log=_log, stop: StopSignals | None = None,
+            progress: bool = False) -> dict:
     """Run the built parts; return the run summary (see README, --summary-json).
 
     ``load_weights`` starts the controller from a saved memory (a warm start);
@@ -230,7 +233,8 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
     such as rtctl compare keeps Python's own reactions around its runs.
     Whatever happens, the drives are disabled, the threads stopped and the
     telemetry flushed; a telemetry write that failed is the fault
-    ``telemetry_failed``.
+    ``telemetry_failed``.  ``progress``: a progress bar on stderr where
+    :func:`rtctl.runtime.progress.wanted` says so (rtctl run).
     """
     own_signals = stop is None
     stop = StopSignals() if own_signals else stop
@@ -241,7 +245,7 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
     period, realtime = cfg.loop.period, cfg.loop.clock == "realtime"
     notifier = Notifier.from_environment()
     notifier.status("warming up: compiling kernels")
-    telemetry = supervisor = setup = loop = result = lost = None
+    telemetry = supervisor = setup = loop = result = lost = bar = None
     grants = []
     try:
         if cfg.telemetry.path:
@@ -272,6 +276,9 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
                 for grant in grants:
                     log(str(grant))
             notifier.ready(f"running {cfg.name or cfg.controller.name} on {cfg.robot.name}")
+            if progress and wanted(sys.stderr, parts.n_ticks, realtime):
+                bar = ProgressBar(loop, parts.n_ticks, period)
+                bar.start()
             result = loop.run(parts.n_ticks)
     except StoppedDuringSetUp:
         result = LoopResult(ticks=0, fault=None, first_tick_at=time.perf_counter(),
@@ -279,6 +286,8 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
                                                                  "was enabled"))
         loop.stop = result.stop
     finally:
+        if bar is not None:
+            bar.stop()
         driver.close()
         if setup is not None:
             setup.exit()
