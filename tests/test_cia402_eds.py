@@ -81,29 +81,16 @@ def test_the_emulated_drive_eds_loads_and_passes_the_whole_plan():
     assert d.variable(co.RPDO_COMM + 3, 1).default == co.PDO_COB_INVALID | (0x500 + NODE)
 
 
-def test_the_emulated_drive_eds_is_the_emulators_dictionary():
-    """Every object the emulator answers is in the EDS with its size, signedness, access and
-    power-on value; the EDS adds only what CiA 301 asks and the emulator does not answer yet."""
+def test_the_emulator_answers_from_the_shipped_eds():
+    """The emulated drive's dictionary is this file (a LocalNode built from it): what the master's
+    set-up is checked against is what the emulator answers."""
     from rtctl.emulators.cia402 import Cia402Drive
     drive = Cia402Drive(NODE, JointScale(4096.0, 4096.0, 1.0, 0), 2.0, 1000, 3)
-    d = load(EMULATED)
-    wrong = []
-    for (index, sub), (value, size, signed, writable) in sorted(drive.od.items()):
-        var = d.variable(index, sub)
-        if var is None:
-            wrong.append(f"{index:04X}:{sub}: not in the EDS")
-            continue
-        got = (eds._SIZES[var.data_type], var.data_type in dt.SIGNED_TYPES, var.writable)
-        if got != (size, signed, writable):
-            wrong.append(f"{index:04X}:{sub}: EDS {got}, emulator {(size, signed, writable)}")
-        if index != co.RATED_TORQUE and var.default != value:     # 0x6076 is the run's
-            wrong.append(f"{index:04X}:{sub}: EDS default {var.default}, emulator {value}")
-    assert wrong == []
-    in_eds = {(v.index, v.subindex) for obj in d.od.values()
+    answered = {(v.index, v.subindex) for obj in drive.local.object_dictionary.values()
+                for v in (obj.subindices.values() if hasattr(obj, "subindices") else [obj])}
+    in_eds = {(v.index, v.subindex) for obj in load(EMULATED).od.values()
               for v in (obj.subindices.values() if hasattr(obj, "subindices") else [obj])}
-    extra = in_eds - set(drive.od)
-    assert extra <= {(0x1018, 0), (0x1018, 1)} | {(comm + p, 0) for comm in (co.RPDO_COMM, co.TPDO_COMM)
-                                                  for p in range(4)}
+    assert answered == in_eds
 
 
 def test_the_maxon_epos4_dcf_passes_the_plan_with_its_missing_objects_as_warnings():

@@ -8,12 +8,13 @@ from collections import Counter
 from pathlib import Path
 
 import can
+import canopen
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from rtctl.drivers.can.cia402 import codec as co
-from rtctl.emulators.cia402 import FAULT_KINDS, inject_over_can
+from rtctl.emulators.cia402 import FAULT_KINDS, SYNC_COUNT_INDEX, inject_over_can
 from rtctl.tools.emulate import build_emulator
 
 from support import wait_for
@@ -74,15 +75,23 @@ def rig():
 
 
 def map_and_start(client: Client, node: int = 1, rpdo_type: int = 1) -> None:
-    """The master's PDO set-up, reduced: TPDO1/2 and RPDO1 as in rtctl.drivers.can.cia402.codec, then NMT start."""
-    for comm, mapping, used in ((co.TPDO_COMM, co.TPDO_MAP, (co.TPDO1_MAP, co.TPDO2_MAP)),
-                                (co.RPDO_COMM, co.RPDO_MAP, (co.RPDO1_MAP,))):
+    """The master's PDO set-up, reduced: TPDO1/2 and RPDO1 as in rtctl.drivers.can.cia402.codec, by
+    CiA 301's procedure (PDO invalid, sub 0 = 0, the entries, sub 0 = their number, PDO valid), then NMT start."""
+    def write(*args):
+        reply = client.write(node, *args)
+        assert reply.kind == "download", (args, reply)
+
+    for comm, mapping, used, base in ((co.TPDO_COMM, co.TPDO_MAP, (co.TPDO1_MAP, co.TPDO2_MAP), co.TPDO_BASE),
+                                      (co.RPDO_COMM, co.RPDO_MAP, (co.RPDO1_MAP,), co.RPDO_BASE)):
         for p, entries in enumerate(used):
+            write(comm + p, 1, (base[p] + node) | co.PDO_COB_INVALID, 4)
+            write(mapping + p, 0, 0, 1)
             for sub, (index, s, bits) in enumerate(entries, start=1):
-                client.write(node, mapping + p, sub, co.pdo_mapping_entry(index, s, bits), 4)
-            client.write(node, mapping + p, 0, len(entries), 1)
-            client.write(node, comm + p, 2, rpdo_type if comm == co.RPDO_COMM else 1, 1)
-    client.write(node, co.MODES_OF_OPERATION, 0, 10, 1)
+                write(mapping + p, sub, co.pdo_mapping_entry(index, s, bits), 4)
+            write(mapping + p, 0, len(entries), 1)
+            write(comm + p, 2, rpdo_type if comm == co.RPDO_COMM else 1, 1)
+            write(comm + p, 1, base[p] + node, 4)
+    write(co.MODES_OF_OPERATION, 0, 10, 1)
     client.send(co.nmt(co.NMT_START, node))
 
 
@@ -114,6 +123,9 @@ def test_an_unknown_object_is_answered_with_an_abort(rig):
     _, client = rig
     reply = client.sdo(co.sdo_upload(1, 0x5FFF, 0))
     assert (reply.kind, reply.abort_code) == ("abort", co.ABORT_NO_OBJECT)
+    for index, sub in ((co.STATUSWORD, 5), (co.TPDO_COMM, 7)):          # a variable's, a record's
+        assert client.sdo(co.sdo_upload(1, index, sub)).abort_code == co.ABORT_NO_SUBINDEX
+    assert client.write(1, co.CONTROLWORD, 1, 6, 2).abort_code == co.ABORT_NO_SUBINDEX
 
 
 def test_writing_a_read_only_object_or_the_wrong_size_is_aborted(rig):
@@ -122,13 +134,104 @@ def test_writing_a_read_only_object_or_the_wrong_size_is_aborted(rig):
     assert client.write(1, co.PRODUCER_HEARTBEAT, 0, 20, 4).abort_code == co.ABORT_LENGTH
 
 
-def test_a_segmented_or_truncated_sdo_request_is_aborted_and_nothing_breaks(rig):
-    emulator, client = rig
-    client.send((0x601, bytes.fromhex("21 00 10 00 08 00 00 00")))        # segmented download start
-    assert co.parse_sdo_reply(0x581, client.expect(0x581)).kind == "abort"
+def test_a_segmented_download_to_a_read_only_object_or_a_truncated_request_is_aborted_and_nothing_breaks(rig):
+    _, client = rig
+    client.send((0x601, bytes.fromhex("21 00 10 00 04 00 00 00")))        # segmented download start, 0x1000
+    reply = co.parse_sdo_reply(0x581, client.expect(0x581))
+    assert (reply.kind, reply.abort_code) == ("abort", co.ABORT_READ_ONLY)  # at once, not after the segments
     client.send((0x601, bytes.fromhex("40 00 10")))                       # truncated
     assert co.parse_sdo_reply(0x581, client.expect(0x581)).kind == "abort"
+    client.send((0x601, bytes.fromhex("60 00 10 00 00 00 00 00")))        # an upload segment, no transfer
+    assert co.parse_sdo_reply(0x581, client.expect(0x581)).abort_code == co.ABORT_COMMAND
+    client.send((0x601, bytes.fromhex("A4 00 10 00 7F 00 00 00")))        # block upload: not supported
+    assert co.parse_sdo_reply(0x581, client.expect(0x581)).abort_code == co.ABORT_COMMAND
     assert client.sdo(co.sdo_upload(1, co.DEVICE_TYPE, 0)).kind == "upload"
+
+
+@contextlib.contextmanager
+def canopen_client(emulator):
+    """canopen's SDO client on the emulator's virtual channel: node 1 and node 2 as RemoteNodes."""
+    network = canopen.Network()
+    network.connect(interface="virtual", channel=emulator.drive_options.bus["channel"])
+    try:
+        yield [network.add_node(node, canopen.ObjectDictionary()) for node in (1, 2)]
+    finally:
+        network.disconnect()
+
+
+def test_an_object_longer_than_4_bytes_is_uploaded_in_segments(rig):
+    """0x2002 (UNSIGNED64, the SYNCs a drive heard) through canopen's client: a segmented upload."""
+    emulator, client = rig
+    for _ in range(3):
+        client.send(co.sync())
+    with canopen_client(emulator) as (one, two):
+        assert wait_for(lambda: emulator.counters["sync"] == 3)
+        assert one.sdo.upload(SYNC_COUNT_INDEX, 0) == (3).to_bytes(8, "little")
+        assert int.from_bytes(two.sdo.upload(SYNC_COUNT_INDEX, 0), "little") == 3
+        assert one.sdo.upload(co.DEVICE_TYPE, 0) == (0x0002_0192).to_bytes(4, "little")    # expedited after it
+
+
+def test_a_segmented_download_is_taken_like_an_expedited_one(rig):
+    emulator, _ = rig
+    with canopen_client(emulator) as (one, _):
+        one.sdo.download(co.CYCLE_PERIOD, 0, (2500).to_bytes(4, "little"), force_segment=True)
+        one.sdo.download(co.MODES_OF_OPERATION, 0, bytes((10,)), force_segment=True)
+        with pytest.raises(canopen.SdoAbortedError) as err:
+            one.sdo.download(co.PRODUCER_HEARTBEAT, 0, bytes(4), force_segment=True)     # 4 bytes to a u16
+    assert err.value.code == co.ABORT_LENGTH
+    assert emulator.drives[0].get(co.CYCLE_PERIOD) == 2500
+    assert emulator.drives[0].get(co.MODES_OF_OPERATION_DISPLAY) == 10                 # with its effect
+
+
+def test_an_expedited_download_of_unindicated_size_writes_the_objects_size(rig):
+    _, client = rig
+    client.send((0x601, bytes((0x22,)) + bytes.fromhex("17 10 00") + (25).to_bytes(4, "little")))
+    assert co.parse_sdo_reply(0x581, client.expect(0x581)).kind == "download"
+    assert int.from_bytes(client.sdo(co.sdo_upload(1, co.PRODUCER_HEARTBEAT, 0)).data, "little") == 25
+
+
+def test_pdo_mapping_follows_cia_301s_procedure(rig):
+    _, client = rig
+    entry = co.pdo_mapping_entry
+    assert client.write(1, co.TPDO_MAP, 0, 0, 1).abort_code == co.ABORT_UNSUPPORTED_ACCESS      # PDO valid
+    client.write(1, co.TPDO_COMM, 1, 0x181 | co.PDO_COB_INVALID, 4)
+    assert client.write(1, co.TPDO_COMM, 1, 0x1FFF_FFFF & ~co.PDO_COB_INVALID | 1 << 29, 4).abort_code == \
+        co.ABORT_VALUE_RANGE                                                                   # 29-bit CAN-ID
+    assert client.write(1, co.TPDO_MAP, 0, 2, 1).abort_code == 0x0604_0041                    # sub 2 is empty
+    assert client.write(1, co.TPDO_MAP, 1, entry(co.STATUSWORD, 0, 16), 4).kind == "download"
+    assert client.write(1, co.TPDO_MAP, 0, 1, 1).kind == "download"
+    assert client.write(1, co.TPDO_MAP, 1, entry(co.STATUSWORD, 0, 16), 4).abort_code == \
+        co.ABORT_UNSUPPORTED_ACCESS                                                            # sub 0 not 0
+    client.write(1, co.TPDO_MAP, 0, 0, 1)
+    for wrong in (entry(co.MAX_TORQUE, 0, 16),            # PDOMapping=0 in the EDS
+                  entry(co.STATUSWORD, 0, 32),            # not its length
+                  entry(0x5FFF, 0, 16)):                  # no such object
+        assert client.write(1, co.TPDO_MAP, 1, wrong, 4).abort_code == 0x0604_0041, hex(wrong)
+    assert client.write(1, co.RPDO_MAP, 0, 0, 1).abort_code == co.ABORT_UNSUPPORTED_ACCESS      # RPDO1 valid
+    for sub in (1, 2, 3):
+        client.write(1, co.TPDO_MAP, sub, entry(co.POSITION_ACTUAL, 0, 32), 4)
+    assert client.write(1, co.TPDO_MAP, 0, 3, 1).abort_code == 0x0604_0042                    # 96 bits
+    assert client.write(1, co.TPDO_MAP, 0, 2, 1).kind == "download"
+    client.write(1, co.TPDO_COMM, 2, 1, 1)                                                    # every SYNC
+    client.write(1, co.TPDO_COMM, 1, 0x181, 4)
+    assert client.write(1, co.TPDO_COMM, 1, 0x191, 4).abort_code == co.ABORT_VALUE_RANGE      # valid: keeps its id
+    client.send(co.nmt(co.NMT_START, 1))
+    client.send(co.sync())
+    assert len(client.expect(0x181)) == 8                                                      # two positions
+
+
+def test_nmt_reset_puts_the_objects_back_to_their_power_on_values():
+    with rig_with("emulator.max_torque_permille=800") as (emulator, client):
+        client.write(1, co.PRODUCER_HEARTBEAT, 0, 0, 2)
+        client.write(1, co.CYCLE_PERIOD, 0, 2500, 4)
+        client.write(1, co.MAX_TORQUE, 0, 300, 2)
+        client.send(co.nmt(co.NMT_RESET_COMMUNICATION, 1))
+        assert co.parse_heartbeat(0x701, client.expect(0x701)) == co.BOOT_UP
+        drive = emulator.drives[0]
+        assert (drive.get(co.CYCLE_PERIOD), drive.get(co.MAX_TORQUE)) == (0, 300)    # communication area only
+        client.send(co.nmt(co.NMT_RESET_NODE, 1))
+        client.expect(0x701)
+        assert drive.get(co.MAX_TORQUE) == 800                                      # the run's power-on value
 
 
 # ------------------------------------------------------------------ NMT, PDOs, heartbeat
@@ -338,6 +441,13 @@ def test_a_scheduled_fault_happens_at_its_time(tmp_path):
         client.expect(0x181)
         assert emulator.steps == 5
         client.close()
+
+
+def test_an_unknown_fault_code_is_refused_with_an_abort(rig):
+    emulator, client = rig
+    assert client.write(1, 0x2000, 0, len(FAULT_KINDS) + 1, 1).abort_code == co.ABORT_VALUE_RANGE
+    assert client.write(1, 0x2000, 0, 0, 1).kind == "download"                   # 0: none
+    assert emulator.drives[0].events == []
 
 
 def test_fault_kinds_are_the_documented_ones():

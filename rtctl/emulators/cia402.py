@@ -3,9 +3,9 @@
 :class:`DriveEmulator` puts one emulated drive per joint on a bus (any
 python-can interface) and runs the arm on the pymunk physics
 (:class:`rtctl.drivers.sim.pymunk_arm.PymunkArm`), the same physics as the direct
-``pymunk`` backend.  Each drive (:class:`Cia402Drive`) answers NMT, expedited
-SDO, SYNC and its PDOs, produces heartbeat and EMCY, and enforces its own
-torque limit (0x6072, per-mille of the motor's rated torque 0x6076) and its own
+``pymunk`` backend.  Each drive (:class:`Cia402Drive`) answers NMT, SDO, SYNC
+and its PDOs, produces heartbeat and EMCY, and enforces its own torque limit
+(0x6072, per-mille of the motor's rated torque 0x6076) and its own
 command time-out: if no RPDO arrived for ``command_timeout`` seconds of SYNCs,
 its torque is zero.  A drive may sit behind a gear (``emulator.gear_ratio``,
 ``gear_efficiency``): its joint feels ratio * efficiency times the motor
@@ -21,6 +21,24 @@ changes only; a lost master heartbeat is a Fault (EMCY 0x8130) whatever it
 says.  Each drive records what it received (``received``: controlwords by
 RPDO or SDO, NMT commands, consecutive repeats once), for tests that check
 what a master sent on its way out.
+
+A drive's object dictionary and SDO server are python-canopen's: a
+``canopen.LocalNode`` built from config/eds/rtctl_emulated_drive.eds (every
+object of the EDS, with its type, access, PDO-mapping flag and power-on
+value), fed the SDO requests by the emulator's own receive loop, its replies
+sent on the emulator's bus.  canopen's SdoServer does the protocol:
+expedited and segmented up- and downloads (block transfers are aborted), the
+abort codes of CiA 301 for a missing object or sub-index, a read-only object,
+a wrong length.  The drive's callbacks give the objects their effects:
+LocalNode write callbacks refuse what CiA 301 refuses (a PDO mapping changed
+while its PDO is valid or its sub-index 0 is not 0, an entry that cannot be
+mapped, more than 64 bits, a valid PDO's CAN-ID changed, an unknown fault
+code), and once a value is stored the controlword goes to the power state
+machine, 0x6060 to 0x6061, 0x2000 to fault injection.  NMT reset node /
+communication put the objects (all, or 0x1000-0x1FFF) back to their power-on
+values.  NMT, SYNC, PDOs, heartbeat and EMCY stay the emulator's: they are
+cyclic, and the arm steps per SYNC.  ``Cia402Drive.od`` is a view of the
+node's data store, ``(index, sub) -> [value, size, signed, writable]``.
 
 The drive's cycle objects 0x1006 and 0x60C2 are plain objects (they time
 nothing here); ``emulator.interpolation_index`` models a drive that keeps
@@ -66,10 +84,16 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
 
 import can
+import canopen
 import numpy as np
+from canopen import LocalNode, SdoAbortedError
+from canopen.objectdictionary import datatypes as dt
 
 from rtctl.drivers.can.cia402 import codec as co
 from rtctl.drivers.can.cia402.units import gears, joint_scales
@@ -136,9 +160,115 @@ class EmulatorOptions:
 
 
 # =========================================================================== one drive
+EDS_NAME = "rtctl_emulated_drive.eds"
+SYNC_COUNT_INDEX = 0x2002                     # UNSIGNED64: SYNCs received (the one object longer than 4 bytes)
+COMMUNICATION_AREA = range(0x1000, 0x2000)    # what NMT reset communication puts back to power-on values
+ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_NO_SUBINDEX = 0x0604_0041, 0x0604_0042, 0x0609_0011
+_EXPEDITED, _SIZE_INDICATED, _LAST, _CLIENT_ABORT = 0x02, 0x01, 0x01, 4
+
+
+def emulated_drive_eds() -> Path:
+    """config/eds/rtctl_emulated_drive.eds: the source tree's, else the installed copy."""
+    here = Path(__file__).resolve().parents[2] / "config" / "eds" / EDS_NAME
+    if here.is_file():
+        return here
+    return Path(str(resources.files("rtctl.bundled_config").joinpath("eds", EDS_NAME)))
+
+
+class _Outbox:
+    """What canopen's SDO server sends (``network.send_message``), kept for the drive to return."""
+
+    def __init__(self):
+        self.frames: list[tuple[int, bytes]] = []
+
+    def send_message(self, can_id: int, data) -> None:
+        self.frames.append((can_id, bytes(data)))
+
+
+class _DriveNode(LocalNode):
+    """canopen's LocalNode as one emulated drive's object dictionary and SDO server.  It is on no
+    canopen Network: the emulator feeds it SDO requests (``sdo.on_request``) and sends its replies.
+    NMT, SYNC, PDOs, heartbeat and EMCY are the emulator's (cyclic, stepped per SYNC), so LocalNode's
+    own 0x1017 hook (a heartbeat timer on a Network) is taken off.  ``after_write(index, sub)`` runs once
+    a download is stored (LocalNode's write callbacks run before, and may refuse it with an abort)."""
+
+    def __init__(self, node_id: int, od, outbox: _Outbox, after_write):
+        super().__init__(node_id, od)
+        self._write_callbacks.clear()
+        self.sdo.network = outbox
+        self.after_write = after_write
+
+    def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
+        super().set_data(index, subindex, data, check_writable)
+        self.after_write(index, subindex)
+
+    def _find_object(self, index, subindex):
+        obj = super()._find_object(index, subindex)
+        if subindex != 0 and obj.parent is self.object_dictionary:
+            raise SdoAbortedError(ABORT_NO_SUBINDEX)      # canopen's would answer 0x6041:05 as 0x6041
+        return obj
+
+
+class _Entry:
+    """``drive.od[(index, sub)]``: ``[value, size, signed, writable]`` over the LocalNode's data store;
+    ``entry[0] = v`` stores v."""
+
+    __slots__ = ("drive", "key")
+
+    def __init__(self, drive: Cia402Drive, key: tuple[int, int]):
+        self.drive, self.key = drive, key
+
+    def _fields(self) -> tuple:
+        size, signed, var = self.drive._codec[self.key]
+        return self.drive.get(*self.key), size, signed, var.writable
+
+    def __getitem__(self, i):
+        return self._fields()[i]
+
+    def __setitem__(self, i, value) -> None:
+        if i != 0:
+            raise TypeError("only the value (entry[0]) of an object can be set")
+        self.drive._set(*self.key, value)
+
+    def __iter__(self):
+        return iter(self._fields())
+
+    def __len__(self) -> int:
+        return 4
+
+
+class _Objects(Mapping):
+    """``drive.od``: (index, sub) -> :class:`_Entry` for every numeric object of the drive's dictionary;
+    ``del od[(index, sub)]`` takes the object out of the dictionary (an SDO abort 0x06020000 from then on)."""
+
+    def __init__(self, drive: Cia402Drive):
+        self.drive = drive
+
+    def __getitem__(self, key):
+        if key not in self.drive._codec:
+            raise KeyError(key)
+        return _Entry(self.drive, key)
+
+    def __iter__(self):
+        return iter(list(self.drive._codec))
+
+    def __len__(self) -> int:
+        return len(self.drive._codec)
+
+    def __contains__(self, key) -> bool:
+        return key in self.drive._codec
+
+    def __delitem__(self, key) -> None:
+        self.drive._remove(*key)
+
+
 class Cia402Drive:
     """One CiA 402 drive in cyclic synchronous torque mode, as a pure state machine:
-    every handler returns the frames to send (a list of ``(cob_id, data)``)."""
+    every handler returns the frames to send (a list of ``(cob_id, data)``).
+
+    Its object dictionary and SDO server are a :class:`canopen.LocalNode` (``local``) built from
+    config/eds/rtctl_emulated_drive.eds; the values live in the node's ``data_store``.  ``od`` is a
+    view of it, ``(index, sub) -> [value, size, signed, writable]``."""
 
     def __init__(self, node: int, scale, rated_torque_nm: float, max_torque_permille: int,
                  command_timeout_syncs: int, torque_gain: float = 1.0, abort_connection_option: int = 2,
@@ -150,16 +280,30 @@ class Cia402Drive:
         self.timeout_syncs = command_timeout_syncs
         self.pad_tpdos = pad_tpdos
         self.interpolation_index = interpolation_index
-        self.od: dict[tuple[int, int], list] = {}     # (index, sub) -> [value, size, signed, writable]
-        self._build_od(rated_torque_nm, max_torque_permille, abort_connection_option)
-        for key in [key for key in self.od if key[0] in missing_objects]:
-            del self.od[key]
+        self._power_on = {co.RATED_TORQUE: int(round(rated_torque_nm * 1000)), co.MAX_TORQUE: max_torque_permille,
+                          co.ABORT_CONNECTION_OPTION: abort_connection_option}
+        dictionary = canopen.import_od(str(emulated_drive_eds()), node)
+        for index in missing_objects:
+            if index in dictionary:
+                del dictionary[index]
+        self._outbox = _Outbox()
+        self._after: list = []            # frames a download's effect sends after the SDO reply
+        self.local = _DriveNode(node, dictionary, self._outbox, lambda index, sub: self._on_stored(index, sub))
+        self.local.add_write_callback(self._check_write)
+        self._codec: dict[tuple[int, int], tuple[int, bool, object]] = {}   # (index, sub) -> size, signed, var
+        for obj in dictionary.values():
+            for var in obj.values() if hasattr(obj, "subindices") else (obj,):
+                if var.data_type in dt.INTEGER_TYPES:
+                    self._codec[(var.index, var.subindex)] = (len(var) // 8, var.data_type in dt.SIGNED_TYPES, var)
+        self._power_on_values()
+        self.od = _Objects(self)
+        self._sdo_transfer: str | None = None    # "upload" / "download": a segmented transfer under way
         self.received: list[tuple[str, int]] = []    # ("cw", controlword) / ("sdo cw", ...) / ("nmt", command)
         self.enable_refused = False       # refuse_enable: Enable operation is not taken
         self.nmt = co.PRE_OPERATIONAL
         self.state = co.SWITCH_ON_DISABLED
         self.torque_permille = 0          # actuated target torque
-        self.latched: tuple[int, int] | None = None
+        self.latched: dict[tuple[int, int], bytes] | None = None   # the RPDO's mapped objects, raw
         self.commanded = False            # an RPDO acted since the last SYNC
         self.syncs_without_command = 0
         self.last_controlword = 0
@@ -171,48 +315,40 @@ class Cia402Drive:
         self._velocity_counts = 0
 
     # -- object dictionary ---------------------------------------------------------
-    def _build_od(self, rated_nm: float, max_permille: int, abort_option: int) -> None:
-        def add(index, sub, value, size, signed=False, writable=True):
-            self.od[(index, sub)] = [value, size, signed, writable]
-        add(co.DEVICE_TYPE, 0, 0x0002_0000 | co.PROFILE_402, 4, writable=False)
-        add(co.ERROR_REGISTER, 0, 0, 1, writable=False)
-        add(co.CYCLE_PERIOD, 0, 0, 4)
-        add(co.CONSUMER_HEARTBEAT, 0, 1, 1, writable=False)
-        add(co.CONSUMER_HEARTBEAT, 1, 0, 4)
-        add(co.PRODUCER_HEARTBEAT, 0, 0, 2)
-        for i in range(4):
-            add(co.RPDO_COMM + i, 1, co.RPDO_BASE[i] + self.node | (0 if i == 0 else co.PDO_COB_INVALID), 4)
-            add(co.RPDO_COMM + i, 2, 255, 1)
-            add(co.TPDO_COMM + i, 1, co.TPDO_BASE[i] + self.node | (0 if i < 2 else co.PDO_COB_INVALID), 4)
-            add(co.TPDO_COMM + i, 2, 255, 1)
-            for base in (co.RPDO_MAP, co.TPDO_MAP):
-                add(base + i, 0, 0, 1)
-                for sub in range(1, 9):
-                    add(base + i, sub, 0, 4)
-        add(co.ABORT_CONNECTION_OPTION, 0, abort_option, 2, signed=True)
-        add(co.ERROR_CODE, 0, 0, 2, writable=False)
-        add(co.CONTROLWORD, 0, 0, 2)
-        add(co.STATUSWORD, 0, co.STATUSWORD_OF[co.SWITCH_ON_DISABLED], 2, writable=False)
-        add(co.QUICK_STOP_OPTION, 0, 2, 2, signed=True)
-        add(co.MODES_OF_OPERATION, 0, 0, 1, signed=True)
-        add(co.MODES_OF_OPERATION_DISPLAY, 0, 0, 1, signed=True, writable=False)
-        add(co.POSITION_ACTUAL, 0, 0, 4, signed=True, writable=False)
-        add(co.VELOCITY_ACTUAL, 0, 0, 4, signed=True, writable=False)
-        add(co.TARGET_TORQUE, 0, 0, 2, signed=True)
-        add(co.MAX_TORQUE, 0, max_permille, 2)
-        add(co.RATED_TORQUE, 0, int(round(rated_nm * 1000)), 4, writable=False)
-        add(co.TORQUE_ACTUAL, 0, 0, 2, signed=True, writable=False)
-        add(co.INTERPOLATION_PERIOD, 0, 2, 1, writable=False)
-        add(co.INTERPOLATION_PERIOD, 1, 1, 1)
-        add(co.INTERPOLATION_PERIOD, 2, -3, 1, signed=True)
-        add(INJECT_INDEX, 0, 0, 1)
-        add(INJECT_PARAMETER_INDEX, 0, 0, 4)
+    def _power_on_values(self, indices=None) -> None:
+        """The EDS's DefaultValue (and the run's 0x6007, 0x6072, 0x6076) into the data store, for
+        every object or those of ``indices``."""
+        store = self.local.data_store
+        for (index, sub), (_, _, var) in self._codec.items():
+            if indices is None or index in indices:
+                store.setdefault(index, {})
+                self._set(index, sub, self._power_on.get(index, var.default or 0))
+
+    def _remove(self, index: int, sub: int) -> None:
+        """The drive without object (index, sub) (a whole object for a plain variable)."""
+        dictionary = self.local.object_dictionary
+        obj = dictionary[index]
+        if hasattr(obj, "subindices") and sub in obj.subindices and len(obj.subindices) > 1:
+            del obj[sub]
+            self.local.data_store.get(index, {}).pop(sub, None)
+            del self._codec[(index, sub)]
+            return
+        if not hasattr(obj, "subindices") and sub != 0:
+            raise KeyError((index, sub))
+        del dictionary[index]
+        self.local.data_store.pop(index, None)
+        for key in [key for key in self._codec if key[0] == index]:
+            del self._codec[key]
+
+    def has(self, index: int, sub: int = 0) -> bool:
+        return (index, sub) in self._codec
 
     def get(self, index: int, sub: int = 0) -> int:
-        return self.od[(index, sub)][0]
+        return int.from_bytes(self.local.data_store[index][sub], "little", signed=self._codec[(index, sub)][1])
 
     def _set(self, index: int, sub: int, value: int) -> None:
-        self.od[(index, sub)][0] = value
+        size = self._codec[(index, sub)][0]
+        self.local.data_store[index][sub] = (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
 
     @property
     def rated_nm(self) -> float:
@@ -231,6 +367,11 @@ class Cia402Drive:
         if not self.received or self.received[-1] != entry:
             self.received.append(entry)
 
+    def on_sync(self) -> None:
+        """A SYNC heard (the emulator's own service): counted in 0x2002."""
+        if self.nmt != co.STOPPED and self.has(SYNC_COUNT_INDEX):
+            self._set(SYNC_COUNT_INDEX, 0, self.get(SYNC_COUNT_INDEX) + 1)
+
     # -- NMT ---------------------------------------------------------------------------
     def on_nmt(self, command: int) -> list:
         self._note("nmt", command)
@@ -239,6 +380,10 @@ class Cia402Drive:
             self.nmt = co.OPERATIONAL
             return []
         if command in (co.NMT_RESET_NODE, co.NMT_RESET_COMMUNICATION):
+            # CiA 301: the objects back to their power-on values, all of them or the communication area's
+            self._power_on_values(None if command == co.NMT_RESET_NODE else COMMUNICATION_AREA)
+            self._sdo_transfer = None
+            self.last_controlword = self.get(co.CONTROLWORD) if self.has(co.CONTROLWORD) else 0
             self._torque_off(co.SWITCH_ON_DISABLED)
             self.nmt = co.PRE_OPERATIONAL
             self.master_seen_at = None
@@ -264,42 +409,108 @@ class Cia402Drive:
 
     # -- SDO server ----------------------------------------------------------------------
     def on_sdo(self, can_id: int, data: bytes) -> list:
+        """One SDO request, answered by canopen's SdoServer (expedited and segmented transfers); the
+        frames it sends, then those of the download's effect (e.g. an injected fault's EMCY)."""
         if self.nmt == co.STOPPED:
             return []
-        try:
-            req = co.parse_sdo_request(can_id, data)
-        except co.FrameError:
-            index, sub = (int.from_bytes(data[1:3], "little"), data[3]) if len(data) >= 4 else (0, 0)
-            return [co.sdo_abort(self.node, index, sub, co.ABORT_COMMAND)]
-        entry = self.od.get((req.index, req.subindex))
-        if entry is None:
-            return [co.sdo_abort(self.node, req.index, req.subindex, co.ABORT_NO_OBJECT)]
-        value, size, signed, writable = entry
-        if req.kind == "upload":
-            raw = (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
-            return [co.sdo_upload_reply(self.node, req.index, req.subindex, raw)]
-        if not writable:
-            return [co.sdo_abort(self.node, req.index, req.subindex, co.ABORT_READ_ONLY)]
-        if len(req.data) != size:
-            return [co.sdo_abort(self.node, req.index, req.subindex, co.ABORT_LENGTH)]
-        entry[0] = int.from_bytes(req.data, "little", signed=signed)
-        out = self._after_write(req.index, req.subindex)
-        return [co.sdo_download_reply(self.node, req.index, req.subindex)] + out
+        data = bytes(data)
+        mux = (int.from_bytes(data[1:3], "little"), data[3]) if len(data) >= 4 else (0, 0)
+        if len(data) != 8:
+            self._sdo_transfer = None
+            return [co.sdo_abort(self.node, *mux, co.ABORT_COMMAND)]
+        ccs = data[0] >> 5
+        server = self.local.sdo
+        if ccs == _CLIENT_ABORT:
+            self._sdo_transfer = None
+            server.on_request(can_id, data, 0.0)          # recorded (last_received_error), not answered
+            return []
+        if ccs in (0, 3):                                 # a segment: only within its transfer
+            if self._sdo_transfer != ("download" if ccs == 0 else "upload"):
+                ongoing, self._sdo_transfer = self._sdo_transfer, None
+                where = (server._index, server._subindex) if ongoing else mux
+                return [co.sdo_abort(self.node, *where, co.ABORT_COMMAND)]
+        elif ccs in (1, 2):                               # initiate: aborts name this request's object
+            self._sdo_transfer = None
+            server._index, server._subindex = mux
+            if ccs == 1:
+                try:
+                    data = self._download_request(data, *mux)
+                except SdoAbortedError as exc:
+                    return [co.sdo_abort(self.node, *mux, exc.code)]
+        else:                                             # block transfers (not supported), invalid
+            self._sdo_transfer = None
+            return [co.sdo_abort(self.node, *mux, co.ABORT_COMMAND)]
+        self._outbox.frames.clear()
+        self._after = []
+        server.on_request(can_id, data, 0.0)
+        replies, after = list(self._outbox.frames), self._after
+        self._outbox.frames.clear()
+        self._after = []
+        reply = replies[-1][1] if replies else b"\x80"
+        if reply[0] >> 5 == 4:                            # aborted
+            self._sdo_transfer = None
+        elif ccs == 2:
+            self._sdo_transfer = None if reply[0] & _EXPEDITED else "upload"
+        elif ccs == 1:
+            self._sdo_transfer = None if data[0] & _EXPEDITED else "download"
+        elif (ccs == 3 and reply[0] & _LAST) or (ccs == 0 and data[0] & _LAST):
+            self._sdo_transfer = None
+        return replies + after
+
+    def _download_request(self, data: bytes, index: int, sub: int) -> bytes:
+        """An initiate download as canopen's server should take it: an expedited one of unindicated
+        size writes the object's own size (CiA 301: d holds an unspecified number of bytes); a
+        segmented one is refused at once for an object that is missing, read-only or of another
+        size, not after its last segment."""
+        key = (index, sub)
+        if data[0] & _EXPEDITED:
+            if not data[0] & _SIZE_INDICATED and key in self._codec and self._codec[key][0] < 4:
+                size = self._codec[key][0]
+                return bytes((data[0] | _SIZE_INDICATED | (4 - size) << 2,)) + data[1:]
+            return data
+        var = self.local._find_object(index, sub)         # SdoAbortedError: no such object / sub-index
+        if not var.writable:
+            raise SdoAbortedError(co.ABORT_READ_ONLY)
+        if data[0] & _SIZE_INDICATED and key in self._codec and int.from_bytes(data[4:8], "little") != \
+                self._codec[key][0]:
+            raise SdoAbortedError(co.ABORT_LENGTH)
+        return data
+
+    def _check_write(self, index: int, subindex: int, od, data: bytes) -> None:
+        """LocalNode's write callback, before the value is stored: CiA 301's rules for the PDO
+        parameters, and the fault codes 0x2000 knows; an SdoAbortedError refuses the download."""
+        value = int.from_bytes(data, "little")
+        if co.RPDO_MAP <= index < co.RPDO_MAP + 4 or co.TPDO_MAP <= index < co.TPDO_MAP + 4:
+            self._check_mapping(index, subindex, value)
+        elif (co.RPDO_COMM <= index < co.RPDO_COMM + 4 or co.TPDO_COMM <= index < co.TPDO_COMM + 4) \
+                and subindex == 1:
+            current = self.get(index, 1)
+            if value & (1 << 29) or (not value & co.PDO_COB_INVALID and not current & co.PDO_COB_INVALID
+                                     and value & 0x7FF != current & 0x7FF):
+                raise SdoAbortedError(co.ABORT_VALUE_RANGE)  # 11-bit only; a valid PDO keeps its CAN-ID
+        elif index == INJECT_INDEX and value > len(FAULT_KINDS):
+            raise SdoAbortedError(co.ABORT_VALUE_RANGE)
+
+    def _on_stored(self, index: int, sub: int) -> None:
+        self._after.extend(self._after_write(index, sub))
 
     def _after_write(self, index: int, sub: int) -> list:
+        """What a stored download does; the frames it sends."""
         if index == co.MODES_OF_OPERATION:
-            mode = self.get(index)
-            # only cyclic synchronous torque is implemented; other modes display 0 (none)
-            self._set(co.MODES_OF_OPERATION_DISPLAY, 0, mode if mode == co.CYCLIC_SYNC_TORQUE else 0)
+            self._show_mode()
         elif index == co.CONTROLWORD:
             self._note("sdo cw", self.get(index))
             self._apply_controlword(self.get(index))
         elif index == co.INTERPOLATION_PERIOD and sub == 2 and self.interpolation_index is not None:
             self._set(index, 2, self.interpolation_index)     # acknowledged, not taken
-        elif index == INJECT_INDEX:
-            return self.inject(FAULT_KINDS[self.get(index) - 1] if 1 <= self.get(index) <= len(FAULT_KINDS)
-                               else "", self.get(INJECT_PARAMETER_INDEX) / 1000.0)
+        elif index == INJECT_INDEX and self.get(index):
+            return self.inject(FAULT_KINDS[self.get(index) - 1], self.get(INJECT_PARAMETER_INDEX) / 1000.0)
         return []
+
+    def _show_mode(self) -> None:
+        mode = self.get(co.MODES_OF_OPERATION)
+        # only cyclic synchronous torque is implemented; other modes display 0 (none)
+        self._set(co.MODES_OF_OPERATION_DISPLAY, 0, mode if mode == co.CYCLIC_SYNC_TORQUE else 0)
 
     # -- PDOs ------------------------------------------------------------------------------
     def on_rpdo(self, number: int, can_id: int, data: bytes) -> bool:
@@ -307,13 +518,12 @@ class Cia402Drive:
         at once (254, 255); False if it does not fit its mapping."""
         if self.nmt != co.OPERATIONAL or not self._pdo_valid(co.RPDO_COMM + number):
             return False
-        values = self._unpack(co.RPDO_MAP + number, data)
+        values = self._unpack(co.RPDO_MAP + number, bytes(data))
         if values is None:
             return False
-        cw = values.get(co.CONTROLWORD, self.get(co.CONTROLWORD))
-        torque = values.get(co.TARGET_TORQUE, self.get(co.TARGET_TORQUE))
-        self._note("cw", cw)
-        self.latched = (cw, torque)
+        cw = values.get((co.CONTROLWORD, 0))
+        self._note("cw", self.get(co.CONTROLWORD) if cw is None else int.from_bytes(cw, "little"))
+        self.latched = values
         if self.get(co.RPDO_COMM + number, 2) >= 254:
             self._apply_latched()
         return True
@@ -367,14 +577,19 @@ class Cia402Drive:
         return []
 
     def _apply_latched(self) -> None:
-        cw, torque = self.latched
-        self.latched = None
+        """The latched RPDO's objects into the dictionary; the controlword to the power state machine,
+        the target torque (clamped to 0x6072) to the motor."""
+        values, self.latched = self.latched, None
         self.commanded = True
-        self._set(co.CONTROLWORD, 0, cw)
-        self._set(co.TARGET_TORQUE, 0, torque)
-        self._apply_controlword(cw)
+        store = self.local.data_store
+        for (index, sub), raw in values.items():
+            store[index][sub] = raw
+        if (co.MODES_OF_OPERATION, 0) in values:
+            self._show_mode()
+        self._apply_controlword(self.get(co.CONTROLWORD))
+        torque = self.get(co.TARGET_TORQUE)
         # a drive without 0x6072 (missing_objects) is limited by the int16 range alone
-        limit = self.get(co.MAX_TORQUE) if (co.MAX_TORQUE, 0) in self.od else co.INT16_MAX
+        limit = self.get(co.MAX_TORQUE) if self.has(co.MAX_TORQUE) else co.INT16_MAX
         self.torque_permille = min(max(torque, -limit), limit) if self.state == co.OPERATION_ENABLED else 0
 
     # -- CiA 402 power state machine ---------------------------------------------------------
@@ -466,6 +681,38 @@ class Cia402Drive:
         return []
 
     # -- PDO mapping --------------------------------------------------------------------
+    def _check_mapping(self, index: int, sub: int, value: int) -> None:
+        """CiA 301's procedure for a mapping: the PDO invalid (COB-ID bit 31) throughout, sub 0 at 0
+        while the entries change, then sub 0 = the number of entries, each an object that exists, may
+        be mapped (PDOMapping in the EDS) with its own length, 64 bits in all at most."""
+        rpdo = index < co.TPDO_MAP
+        comm = (co.RPDO_COMM if rpdo else co.TPDO_COMM) + (index & 3)
+        if not self.get(comm, 1) & co.PDO_COB_INVALID:
+            raise SdoAbortedError(co.ABORT_UNSUPPORTED_ACCESS)
+        if sub == 0:
+            if value > 8:
+                raise SdoAbortedError(ABORT_PDO_LENGTH)
+            bits = 0
+            for s in range(1, value + 1):
+                entry = self.get(index, s)
+                if not self._mappable(entry, rpdo):
+                    raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+                bits += entry & 0xFF
+            if bits > 64:
+                raise SdoAbortedError(ABORT_PDO_LENGTH)
+            return
+        if self.get(index, 0) != 0:
+            raise SdoAbortedError(co.ABORT_UNSUPPORTED_ACCESS)
+        if value and not self._mappable(value, rpdo):
+            raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+
+    def _mappable(self, entry: int, rpdo: bool) -> bool:
+        key, bits = (entry >> 16, (entry >> 8) & 0xFF), entry & 0xFF
+        if key not in self._codec:
+            return False
+        size, _, var = self._codec[key]
+        return var.pdo_mappable and bits == 8 * size and (var.writable if rpdo else var.readable)
+
     def _pdo_valid(self, comm_index: int) -> bool:
         return not self.get(comm_index, 1) & co.PDO_COB_INVALID
 
@@ -478,21 +725,23 @@ class Cia402Drive:
         return out
 
     def _pack(self, map_index: int) -> bytes:
-        raw = b""
-        for index, sub, bits in self._mapping(map_index):
-            value = self.od.get((index, sub), [0])[0]
-            raw += (value & ((1 << bits) - 1)).to_bytes(bits // 8, "little")
+        """A TPDO: the mapped objects' bytes as they are in the dictionary, in mapping order."""
+        store = self.local.data_store
+        raw = b"".join(store.get(index, {}).get(sub, bytes(bits // 8))[:bits // 8]
+                       for index, sub, bits in self._mapping(map_index))
         return raw[:8]
 
     def _unpack(self, map_index: int, data: bytes) -> dict | None:
+        """An RPDO's bytes cut into its mapped objects ((index, sub) -> raw); None if its length
+        is not the mapping's."""
         mapping = self._mapping(map_index)
         if sum(bits // 8 for _, _, bits in mapping) != len(data):
             return None
         values, at = {}, 0
         for index, sub, bits in mapping:
             n = bits // 8
-            signed = self.od.get((index, sub), [0, 0, False])[2]
-            values[index] = int.from_bytes(data[at:at + n], "little", signed=signed)
+            if (index, sub) in self._codec:
+                values[(index, sub)] = data[at:at + n]
             at += n
         return values
 
@@ -577,6 +826,9 @@ class DriveEmulator(BusEmulator):
             return                                   # a bus-off drive hears nothing either
         if fn == "sync":
             self.counters["sync"] += 1
+            for d in self.drives:
+                if d.node not in self._silent:
+                    d.on_sync()
             self._on_sync(now)
         elif fn == "nmt":
             command, target = co.parse_nmt(can_id, data)
@@ -749,3 +1001,4 @@ def inject_over_can(bus: can.BusABC, node: int, kind: str, parameter_s: float = 
                          co.sdo_download(node, INJECT_INDEX, 0, FAULT_CODES[kind], 1)):
         bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
         time.sleep(0.002)
+
