@@ -215,40 +215,31 @@ class DriveSetup:
             raise self._sdo_error(f"SDO write {describe(index, sub, self.dictionary)} = {value}", exc) from exc
 
     def _has(self, index: int, sub: int, what: str) -> bool:
-        """Whether the drive has an optional object, by its EDS or by asking it (an upload); False,
-        and a note, if not."""
-        if self.dictionary is not None:
-            if self.dictionary.variable(index, sub) is not None:
-                return True
-            self.notes.append(f"can_servo: node {self.node}: no 0x{index:04X}:{sub:02X} ({what}) in its EDS")
-            return False
-        try:
-            self.remote.sdo.upload(index, sub)
-            return True
-        except canopen.SdoAbortedError as exc:
-            if exc.code not in MISSING:
-                raise self._sdo_error(f"SDO read {describe(index, sub)}", exc) from exc
-            self.notes.append(f"can_servo: node {self.node}: no 0x{index:04X}:{sub:02X} ({what}): {exc}")
-            return False
-        except Exception as exc:    # noqa: BLE001
-            raise self._sdo_error(f"SDO read {describe(index, sub)}", exc) from exc
+        """Whether the drive has an optional object (one upload of it); False, and a note, if not."""
+        return self._optional(index, sub, what, lambda: self.remote.sdo.upload(index, sub), "SDO read")
 
     def _write_optional(self, index: int, sub: int, value: int, size: int, what: str) -> bool:
-        """Write an object the drive may lack: False, and a note, if it does (by its EDS, without
-        asking the drive, or by the drive's SDO abort)."""
+        """Write an object the drive may lack: False, and a note, if it does."""
+        return self._optional(index, sub, what, lambda: self.remote.sdo.download(index, sub, _raw(value, size)),
+                              "SDO write", f" = {value}", "; not set")
+
+    def _optional(self, index: int, sub: int, what: str, transfer, action: str, value: str = "",
+                  not_done: str = "") -> bool:
+        """Run the SDO ``transfer`` of an object the drive may lack: False, and a note, if it lacks
+        it, by its EDS (without asking the drive) or by its SDO abort; any other failure raises."""
         if self.dictionary is not None and self.dictionary.variable(index, sub) is None:
-            self.notes.append(f"can_servo: node {self.node}: no 0x{index:04X}:{sub:02X} ({what}) in its EDS; not set")
+            self.notes.append(f"can_servo: node {self.node}: no 0x{index:04X}:{sub:02X} ({what}) in its EDS{not_done}")
             return False
         try:
-            self.remote.sdo.download(index, sub, _raw(value, size))
+            transfer()
             return True
         except canopen.SdoAbortedError as exc:
             if exc.code not in MISSING:
-                raise self._sdo_error(f"SDO write {describe(index, sub, self.dictionary)} = {value}", exc) from exc
-            self.notes.append(f"can_servo: node {self.node}: no 0x{index:04X}:{sub:02X} ({what}): {exc}; not set")
+                raise self._sdo_error(f"{action} {describe(index, sub, self.dictionary)}{value}", exc) from exc
+            self.notes.append(f"can_servo: node {self.node}: no 0x{index:04X}:{sub:02X} ({what}): {exc}{not_done}")
             return False
-        except Exception as exc:    # noqa: BLE001
-            raise self._sdo_error(f"SDO write {describe(index, sub, self.dictionary)} = {value}", exc) from exc
+        except Exception as exc:    # noqa: BLE001 -- canopen can fail on a malformed reply in its own ways
+            raise self._sdo_error(f"{action} {describe(index, sub, self.dictionary)}{value}", exc) from exc
 
     def _sdo_error(self, action: str, exc: Exception) -> DriverError:
         if isinstance(exc, (canopen.SdoAbortedError, canopen.SdoCommunicationError)):
