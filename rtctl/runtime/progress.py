@@ -7,6 +7,10 @@ terminal (a pipe, a file, the journal), nor for a run without an end, nor on
 the real-time clock: there the loop runs under SCHED_FIFO and every thread
 that shares its interpreter lock must run just below it (the supervisor
 does, rtctl.runtime.realtime), and a daemon's progress is ``rtctl status``.
+
+:class:`Counter` is the same line for a count of items (``rtctl compare``'s
+runs, ``rtctl tune``'s candidates), redrawn by its owner after each item, with
+the time left at the mean wall time per item so far; again only on a terminal.
 """
 from __future__ import annotations
 
@@ -23,14 +27,105 @@ def wanted(stream, n_ticks: int | None, realtime: bool) -> bool:
     return n_ticks is not None and not realtime and stream.isatty()
 
 
+def _bar(fraction: float) -> str:
+    """``[#####.....]  45%``: the bar and the percentage, as every line here starts."""
+    filled = int(round(fraction * WIDTH))
+    return f"[{'#' * filled}{'.' * (WIDTH - filled)}] {fraction * 100:3.0f}%"
+
+
 def line(done: int, total: int, period: float, elapsed: float) -> str:
     """One redraw: ``[#####.....]  45%  9.0 / 20.0 s  2 s left``."""
     fraction = min(done / total, 1.0) if total else 1.0
-    filled = int(round(fraction * WIDTH))
     left = elapsed * (1.0 - fraction) / fraction if fraction > 0 else float("nan")
     eta = f"{left:.0f} s left" if left == left else "..."
-    return (f"[{'#' * filled}{'.' * (WIDTH - filled)}] {fraction * 100:3.0f}%  "
-            f"{done * period:.1f} / {total * period:.1f} s  {eta}")
+    return f"{_bar(fraction)}  {done * period:.1f} / {total * period:.1f} s  {eta}"
+
+
+def time_left(seconds: float) -> str:
+    """``5 s``, ``1 min 5 s``, ``2 h 3 min``: whole seconds, and no seconds once it is hours."""
+    s = max(0, round(seconds))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60} s"
+    return f"{s // 3600} h {s % 3600 // 60} min"
+
+
+def count_line(done: int, total: int, unit: str, elapsed: float) -> str:
+    """One redraw of a count: ``[############..................]  40%  12 / 30 runs  1 min 5 s left``.
+
+    The time left is the mean wall time per item so far times the items left;
+    ``...`` before the first item is done (nothing to measure yet).
+    """
+    done = min(done, total)
+    fraction = done / total if total else 1.0
+    eta = time_left(elapsed / done * (total - done)) + " left" if done else "..."
+    return f"{_bar(fraction)}  {done} / {total} {unit}  {eta}"
+
+
+class Counter:
+    """:func:`count_line` on ``stream`` for ``total`` items, redrawn on :meth:`step`; a terminal only.
+
+    Used as a context manager: entering draws ``0 / N`` and starts the clock,
+    leaving (an error too) clears the line, so what prints next starts on a
+    clean one.  :meth:`write` puts a whole line of text above the bar.  Off a
+    terminal nothing is drawn and :meth:`write` writes the text as it is.
+    """
+
+    def __init__(self, total: int, unit: str, stream=None, clock=time.monotonic):
+        self.total, self.unit, self.clock = total, unit, clock
+        self.stream = sys.stderr if stream is None else stream
+        self.done = 0
+        self._started = None
+        self._drawn = False
+        try:
+            self.enabled = bool(self.stream.isatty())
+        except (AttributeError, OSError, ValueError):   # no isatty, or a closed stream
+            self.enabled = False
+
+    def __enter__(self) -> Counter:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.clear()
+
+    def start(self) -> None:
+        self._started = self.clock()
+        self._draw()
+
+    def step(self, n: int = 1) -> None:
+        """``n`` more items done: redraw."""
+        self.done += n
+        self._draw()
+
+    def write(self, text: str) -> None:
+        """``text`` (a line, with its newline) on the stream, the bar redrawn below it."""
+        if not self.enabled:            # a pipe, a file: the text alone, its errors the caller's
+            self.stream.write(text)
+            self.stream.flush()
+            return
+        self.clear()
+        self._write(text)
+        self._draw()
+
+    def clear(self) -> None:
+        if self._drawn:
+            self._write("\r\x1b[2K")
+            self._drawn = False
+
+    def _draw(self) -> None:
+        if not self.enabled or self._started is None:
+            return
+        self._write("\r\x1b[2K" + count_line(self.done, self.total, self.unit, self.clock() - self._started))
+        self._drawn = self.enabled    # False once a write failed
+
+    def _write(self, text: str) -> None:
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except (OSError, ValueError):     # the terminal went away: the work goes on, undrawn
+            self.enabled = self._drawn = False
 
 
 class ProgressBar:

@@ -4,6 +4,10 @@ For each registered controller type the profile is
 ``controllers/<type>_<robot>.yaml`` next to the run file if it exists, else
 ``controllers/<type>.yaml``; ``--controller FILE`` (repeatable) names
 profiles explicitly instead.
+
+On a terminal, stderr shows one line of progress over all the runs (profiles
+times cases), with the time left, cleared before the table prints
+(:class:`rtctl.runtime.progress.Counter`); into a pipe or a file, nothing.
 """
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ from rtctl.control import CONTROLLERS, controller_class
 from rtctl.model.errors import ConfigError
 from rtctl.runtime import runner
 from rtctl.runtime.config import Source, load_run, read_yaml
+from rtctl.runtime.progress import Counter
 
 
 def default_profiles(run_file: Path, robot_name: str) -> list[Path]:
@@ -26,12 +31,26 @@ def default_profiles(run_file: Path, robot_name: str) -> list[Path]:
     return out
 
 
-def compare(run_file: Path, overrides: list[str], profiles: list[Path] | None = None,
-            duration: float | None = None) -> list[dict]:
-    """One summary per profile, with ``profile``, ``decentralized`` and ``model_based`` added;
-    a profile that does not fit the robot gives an entry with ``error`` instead."""
+def _profiles(run_file: Path, overrides: list[str], profiles: list[Path] | None) -> list[Path]:
+    """``profiles``, or the default ones for the robot ``overrides`` make of the run file (loaded
+    either way: overrides that do not load are the command's error, not each profile's)."""
     base = load_run(run_file, overrides)
-    profiles = profiles or default_profiles(run_file, base.robot.name)
+    return profiles or default_profiles(run_file, base.robot.name)
+
+
+def compare(run_file: Path, overrides: list[str], profiles: list[Path] | None = None,
+            duration: float | None = None, progress=None) -> list[dict]:
+    """One summary per profile, with ``profile``, ``decentralized`` and ``model_based`` added;
+    a profile that does not fit the robot gives an entry with ``error`` instead.
+
+    ``progress``: the stream of the progress line (default stderr; drawn only on a terminal)."""
+    profiles = _profiles(run_file, overrides, profiles)
+    with Counter(len(profiles), "runs", progress) as counter:
+        return _compare(run_file, overrides, profiles, duration, counter)
+
+
+def _compare(run_file: Path, overrides: list[str], profiles: list[Path], duration: float | None,
+             counter: Counter) -> list[dict]:
     rows = []
     for profile in profiles:
         try:
@@ -40,11 +59,13 @@ def compare(run_file: Path, overrides: list[str], profiles: list[Path] | None = 
             parts = runner.build(cfg)
         except ConfigError as exc:
             rows.append({"profile": str(profile), "error": str(exc)})
+            counter.step()
             continue
         summary = runner.execute(parts)
         cls = controller_class(cfg.controller.name)
         summary.update(profile=str(profile), decentralized=cls.decentralized, model_based=cls.model_based)
         rows.append(summary)
+        counter.step()
     return rows
 
 
@@ -69,9 +90,14 @@ def _resolve_section_file(override: str, folder: Path) -> str:
 
 
 def compare_cases(run_file: Path, overrides: list[str], cases: dict[str, list[str]],
-                  profiles: list[Path] | None = None, duration: float | None = None) -> dict[str, list[dict]]:
-    """:func:`compare` once per case, the case's overrides added to ``overrides``."""
-    return {name: compare(run_file, [*overrides, *sets], profiles, duration) for name, sets in cases.items()}
+                  profiles: list[Path] | None = None, duration: float | None = None,
+                  progress=None) -> dict[str, list[dict]]:
+    """:func:`compare` once per case, the case's overrides added to ``overrides``; one progress
+    line over every case's runs (each case's profiles are found first, to count them)."""
+    plan = {name: ([*overrides, *sets], _profiles(run_file, [*overrides, *sets], profiles))
+            for name, sets in cases.items()}
+    with Counter(sum(len(p) for _, p in plan.values()), "runs", progress) as counter:
+        return {name: _compare(run_file, sets, found, duration, counter) for name, (sets, found) in plan.items()}
 
 
 def format_cases(results: dict[str, list[dict]]) -> str:

@@ -25,13 +25,18 @@ uniformly (in log space where ``log``), then Gaussian steps around the best so
 far with a shrinking width.  Candidates are drawn in batches from one
 ``numpy.random.Generator(seed)`` before any of the batch is evaluated, so the
 result is the same whatever the number of worker processes.
+
+Each candidate's score is a line on the ``progress`` stream (stderr), in the
+order drawn; on a terminal one more line below them counts the candidates
+evaluated, redrawn as each worker's result arrives, with the time left
+(:class:`rtctl.runtime.progress.Counter`), and is cleared at the end.
 """
 from __future__ import annotations
 
 import math
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -42,6 +47,7 @@ import yaml
 from rtctl.model.errors import ConfigError, RtctlError
 from rtctl.model.schema import build, param
 from rtctl.runtime.config import Source, load_run, read_yaml, yaml_number
+from rtctl.runtime.progress import Counter
 
 FAULT_PENALTY = 10.0
 BATCH = 4   # candidates drawn at a time; fixed, so the search does not depend on the worker count
@@ -181,28 +187,35 @@ def search(run_file: Path, space_file: Path, base_sets: list[str], seed: int, jo
     tried: list[dict] = []
     best = None
     started = time.monotonic()
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool, \
+            Counter(budget, "candidates", progress) as counter:
         while len(tried) < budget:
             if not candidates:
                 size = min(BATCH, budget - len(tried))
                 candidates = _draw_batch(rng, space.ranges, best and best["values"], len(tried), budget, size)
             batch, candidates = candidates, []
-            jobs_ = [(run_file, base_sets, space, c) for c in batch]
-            for values, (score, summaries) in zip(batch, pool.map(evaluate, jobs_)):
-                entry = {"values": values, "score": score, "scenarios": summaries}
-                tried.append(entry)
-                if best is None or score < best["score"]:
-                    best = entry
-                _report(progress, len(tried), budget, entry, best, time.monotonic() - started)
+            futures = [pool.submit(evaluate, (run_file, base_sets, space, c)) for c in batch]
+            arrived, reported = set(), 0
+            for future in as_completed(futures):  # the count as results arrive, in any order ...
+                arrived.add(future)
+                counter.step()
+                while reported < len(futures) and futures[reported] in arrived:   # ... the lines in order
+                    score, summaries = futures[reported].result()
+                    entry = {"values": batch[reported], "score": score, "scenarios": summaries}
+                    reported += 1
+                    tried.append(entry)
+                    if best is None or score < best["score"]:
+                        best = entry
+                    _report(counter, len(tried), budget, entry, best, time.monotonic() - started)
     return {"space": str(space_file), "profile": space.profile, "seed": seed, "budget": budget,
             "scenarios": space.scenarios, "best": best, "tried": tried}
 
 
-def _report(out, i: int, budget: int, entry: dict, best: dict, elapsed: float) -> None:
+def _report(counter: Counter, i: int, budget: int, entry: dict, best: dict, elapsed: float) -> None:
     values = " ".join(f"{k}={v:.4g}" for k, v in entry["values"].items())
     mark = "*" if entry is best else " "
-    out.write(f"[{i:>3}/{budget}] {elapsed:6.1f}s score {entry['score']:8.3f}{mark} best {best['score']:8.3f}  {values}\n")
-    out.flush()
+    counter.write(f"[{i:>3}/{budget}] {elapsed:6.1f}s score {entry['score']:8.3f}{mark} best {best['score']:8.3f}  "
+                  f"{values}\n")
 
 
 def write_profile(result: dict, out_path: Path, command: str) -> None:
