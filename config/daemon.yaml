@@ -46,9 +46,16 @@ realtime:
   mlockall: true
   gc: freeze
 telemetry:
-  # one file per start (strftime fields), so a restart never overwrites the last run's evidence
+  # one file per start and per rotation (strftime fields, expanded as each file opens; a name taken
+  # gets .1, .2 before .csv): a file is never overwritten, so a restart keeps the last run's evidence
   path: $STATE_DIRECTORY/telemetry-%Y%m%d-%H%M%S.csv
   chunk_rows: 400
+  # Rotated by size, not time: this arm's 2 joints at 2.5 ms write about 10.5 GB a day (437 MB an
+  # hour), and a full disk is the fault telemetry_failed, which stops the arm; a byte cap bounds the
+  # disk whatever the joint count or the period.  256 MiB is about 37 minutes of this arm, and 20
+  # files, this run's and earlier runs' together, are at most about 5.4 GB: the last 12 hours or so.
+  rotate_bytes: 268435456   # 256 MiB
+  keep: 20
 status:
   socket: $RUNTIME_DIRECTORY/status.sock
 commands:

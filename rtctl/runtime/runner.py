@@ -249,9 +249,7 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
     grants = []
     try:
         if cfg.telemetry.path:
-            telemetry = TelemetryWriter(time.strftime(os.path.expandvars(cfg.telemetry.path)),
-                                        columns_for(driver.n_joints, EXTRA_COLUMNS),
-                                        chunk_rows=cfg.telemetry.chunk_rows, fsync=cfg.telemetry.fsync)
+            telemetry = TelemetryWriter.from_config(cfg.telemetry, columns_for(driver.n_joints, EXTRA_COLUMNS))
         clock = RealtimeClock(period, cfg.realtime.spin_margin_us * 1e-6) if realtime else SimulatedClock(period)
         commands = os.path.expandvars(cfg.commands.socket) if realtime else ""
         loop = make_loop(parts, clock, telemetry, stop.requests, wait=bool(commands))
