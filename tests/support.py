@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import ipaddress
+import os
+import pty
 import socket
 import subprocess
 import sys
@@ -91,3 +93,23 @@ def skip_without_a_private_tmpfs(folder: Path) -> None:
                             f'mount -t tmpfs -o size=64k tmpfs "{folder}"'], capture_output=True, text=True)
     if probe.returncode != 0:
         pytest.skip(f"cannot mount a private tmpfs here: {probe.stderr.strip()}")
+
+
+def run_on_a_terminal(args: list[str], stdout_too: bool = False, timeout: float = 300.0) -> tuple[int, bytes]:
+    """Run ``args`` with stderr (and stdout, if ``stdout_too``) on a pseudo-terminal; its exit code
+    and every byte it wrote there, read until the process closes its side."""
+    primary, secondary = pty.openpty()
+    proc = subprocess.Popen(args, stdout=secondary if stdout_too else subprocess.DEVNULL, stderr=secondary,
+                            stdin=subprocess.DEVNULL)
+    os.close(secondary)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(primary, 4096)
+        except OSError:                          # the process ended: the terminal's other side closed
+            break
+        if not chunk:
+            break
+        seen += chunk
+    os.close(primary)
+    return proc.wait(timeout=timeout), seen

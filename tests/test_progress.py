@@ -2,13 +2,11 @@
 from __future__ import annotations
 
 import io
-import os
-import pty
 import subprocess
 
 from rtctl.runtime.progress import WIDTH, line, wanted
 
-from support import RTCTL
+from support import RTCTL, run_on_a_terminal
 
 
 class Terminal(io.StringIO):
@@ -33,22 +31,9 @@ def test_only_a_finite_simulated_run_on_a_terminal_gets_a_bar():
 
 
 def test_rtctl_run_on_a_terminal_draws_the_bar_on_stderr_and_clears_it():
-    primary, secondary = pty.openpty()
     # the pymunk arm at some 30x real time: 60 s of run are 2 s of wall time, several redraws
-    proc = subprocess.Popen([*RTCTL, "run", "--duration", "60"],
-                            stdout=subprocess.DEVNULL, stderr=secondary, stdin=subprocess.DEVNULL)
-    os.close(secondary)
-    seen = b""
-    while True:
-        try:
-            chunk = os.read(primary, 4096)
-        except OSError:                          # the run ended: the terminal's other side closed
-            break
-        if not chunk:
-            break
-        seen += chunk
-    os.close(primary)
-    assert proc.wait(timeout=300) == 0
+    code, seen = run_on_a_terminal([*RTCTL, "run", "--duration", "60"])
+    assert code == 0
     assert b"%  " in seen and b" / 60.0 s" in seen
     assert seen.rstrip().endswith(b"\x1b[2K")    # cleared before the report's lines
 

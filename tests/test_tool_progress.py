@@ -2,14 +2,12 @@
 from __future__ import annotations
 
 import io
-import os
-import pty
 import subprocess
 from pathlib import Path
 
 from rtctl.runtime.progress import WIDTH, Counter, count_line, time_left
 
-from support import CONFIG, RTCTL
+from support import CONFIG, RTCTL, run_on_a_terminal
 
 CLEAR = "\r\x1b[2K"
 
@@ -108,20 +106,8 @@ def _compare(*more: str) -> list[str]:
 
 
 def test_rtctl_compare_on_a_terminal_counts_the_runs_and_clears_the_line_before_the_table():
-    primary, secondary = pty.openpty()
-    proc = subprocess.Popen([*RTCTL, *_compare()], stdout=secondary, stderr=secondary, stdin=subprocess.DEVNULL)
-    os.close(secondary)
-    seen = b""
-    while True:
-        try:
-            chunk = os.read(primary, 4096)
-        except OSError:                          # the command ended: the terminal's other side closed
-            break
-        if not chunk:
-            break
-        seen += chunk
-    os.close(primary)
-    assert proc.wait(timeout=300) == 0, seen
+    code, seen = run_on_a_terminal([*RTCTL, *_compare()], stdout_too=True)
+    assert code == 0, seen
     text = seen.decode()
     assert "0 / 2 runs  ..." in text and "1 / 2 runs  " in text and "2 / 2 runs  0 s left" in text
     bar, _, table = text.rpartition(CLEAR)
