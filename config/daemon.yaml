@@ -46,14 +46,16 @@ realtime:
   mlockall: true
   gc: freeze
 telemetry:
-  # one file per start and per rotation (strftime fields, expanded as each file opens; a name taken
-  # gets .1, .2 before .csv): a file is never overwritten, so a restart keeps the last run's evidence
-  path: $STATE_DIRECTORY/telemetry-%Y%m%d-%H%M%S.csv
+  # MCAP (Foxglove, PlotJuggler; `rtctl export` for a table): one file per start and per rotation
+  # (strftime fields, expanded as each file opens; a name taken gets .1, .2 before .mcap), each
+  # complete on its own; a file is never overwritten, so a restart keeps the last run's evidence
+  path: $STATE_DIRECTORY/telemetry-%Y%m%d-%H%M%S.mcap
   chunk_rows: 400
-  # Rotated by size, not time: this arm's 2 joints at 2.5 ms write about 10.5 GB a day (437 MB an
-  # hour), and a full disk is the fault telemetry_failed, which stops the arm; a byte cap bounds the
-  # disk whatever the joint count or the period.  256 MiB is about 37 minutes of this arm, and 20
-  # files, this run's and earlier runs' together, are at most about 5.4 GB: the last 12 hours or so.
+  # Rotated by size, not time: this arm's 2 joints with DNBS's internals at 2.5 ms write about 310
+  # bytes a tick compressed, 10.8 GB a day (450 MB an hour), and a full disk is the fault
+  # telemetry_failed, which stops the arm; a byte cap bounds the disk whatever the joint count or the
+  # period.  256 MiB is about 36 minutes of this arm, and 20 files, this run's and earlier runs'
+  # together, are at most about 5.4 GB: the last 12 hours or so.
   rotate_bytes: 268435456   # 256 MiB
   keep: 20
 status:

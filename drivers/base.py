@@ -60,6 +60,9 @@ class Driver(ABC):
     # Whether enable() may follow disable() in one session (the loop's STOPPED -> HOLD on an operator's
     # command), and read() works in between.  A backend whose disable tears its drives down says False.
     reenable: bool = True
+    # What the drives report beyond q and dq, recorded beside each tick (the recording's drive channel):
+    # column names, "{}" for the joint's number; the backend keeps ``feedback[i]`` (N, len(FEEDBACK)) current.
+    FEEDBACK: tuple[str, ...] = ()
 
     def __init__(self, robot: Robot, period: float, options):
         self.robot = robot
@@ -69,6 +72,7 @@ class Driver(ABC):
         self.torque_limit = robot.torque_limits()
         self.command = np.zeros(self.n_joints)   # last command after clamping, Nm
         self.applied = np.zeros(self.n_joints)   # torque acting from now to the next tick, Nm
+        self.feedback = np.zeros((self.n_joints, len(self.FEEDBACK)))
         self.state = "closed"
         self._fault: str | None = None
         self.events: list[str] = []              # what happened, in words (set-up notes, warnings): the summary's

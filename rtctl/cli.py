@@ -171,6 +171,51 @@ examples:
   rtctl keys robot.links --json
 """
 
+_PLOT_EXAMPLES = """\
+One PNG per quantity, a subplot per joint, as the paper's figures 3-6:
+position.png, error.png, torque.png, timing.png, and dnbs.png (what DNBS
+learned) and state.png (a run that left the state run) when they apply.
+Needs matplotlib: pip install 'rtctl[plot]'.
+
+examples:
+  rtctl run --duration 20 --telemetry run.mcap    # the paper's experiment, recorded
+  rtctl plot run.mcap                             # -> run-plots/
+  rtctl plot run.mcap --out figures
+  rtctl run --duration 2 --telemetry day.mcap --set telemetry.rotate_seconds=1   # day.mcap, day.1.mcap
+  rtctl plot day.mcap day.1.mcap                  # one run's rotated files, oldest first -> day-plots/
+"""
+
+_REPORT_EXAMPLES = """\
+One page: the run (robot, controller, trajectory, duration, clock), the
+tracking table beside the paper's Table 1, the faults, the timing
+percentiles and the figures of rtctl plot.  An .html page embeds the
+figures (one file); an .md page links them in a folder beside it
+(PAGE-figures/).
+
+examples:
+  rtctl run --duration 20 --telemetry run.mcap    # the paper's experiment, recorded
+  rtctl report run.mcap                           # -> run-report.html
+  rtctl report run.mcap --out run.md              # -> run.md and run-figures/
+"""
+
+_EXPORT_EXAMPLES = """\
+The CSV is byte for byte what telemetry.format: csv writes for the same run:
+the columns of the README's telemetry table, in that order.
+
+examples:
+  rtctl export run.mcap --csv                 # -> run.csv
+  rtctl export telemetry-20261215-101500.mcap telemetry-20261215-101500.1.mcap --parquet --out day.parquet
+"""
+
+_RECORD_INFO_EXAMPLES = """\
+A file cut short (the daemon was killed) has no summary: it is read up to its
+last whole chunk, and its faults are read from the fault column.
+
+examples:
+  rtctl record-info run.mcap
+  rtctl record-info /var/lib/rtctl/arm/telemetry-*.mcap --json
+"""
+
 _BENCH_EXAMPLES = """\
 examples:
   rtctl bench --quick
@@ -263,6 +308,18 @@ def _parser() -> argparse.ArgumentParser:
     keys.add_argument("section", nargs="?", metavar="SECTION", help="only the keys under this dotted path")
     keys.add_argument("--json", action="store_true", help="print the keys as a JSON list")
 
+    plot = _subparser(sub, "plot", "draw a recording's figures as PNG files", _PLOT_EXAMPLES)
+    plot.add_argument("recording", nargs="+", metavar="RECORDING",
+                      help="a recording (.mcap or .csv); several: the files of one run, oldest first")
+    plot.add_argument("--out", metavar="DIR", help="folder of the figures (default: the first RECORDING's name "
+                                                   "with -plots, beside it: run.mcap -> run-plots/)")
+
+    report = _subparser(sub, "report", "write one page about a recording (Markdown or HTML)", _REPORT_EXAMPLES)
+    report.add_argument("recording", nargs="+", metavar="RECORDING",
+                        help="a recording (.mcap or .csv); several: the files of one run, oldest first")
+    report.add_argument("--out", metavar="PAGE.md|PAGE.html", help="the page (default: the first RECORDING's "
+                                                                   "name with -report.html, beside it)")
+
     bench = _subparser(sub, "bench", "measure controller, plant, tick and run speed", _BENCH_EXAMPLES)
     bench.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
@@ -270,6 +327,22 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--rate", type=float, default=400.0, help="--loop: loop rate in Hz (default 400)")
     bench.add_argument("--seconds", type=float, default=10.0, help="--loop: how long (default 10 s)")
     bench.add_argument("--priority", type=int, default=80, help="--loop: SCHED_FIFO priority (default 80)")
+
+    export = _subparser(sub, "export", "write a recording as a table (CSV or Parquet)", _EXPORT_EXAMPLES)
+    export.add_argument("recording", nargs="+", metavar="RECORDING",
+                        help="a recording (.mcap or .csv); several: the files of one run, oldest first")
+    kind = export.add_mutually_exclusive_group(required=True)
+    kind.add_argument("--csv", dest="fmt", action="store_const", const="csv", help="today's CSV columns")
+    kind.add_argument("--parquet", dest="fmt", action="store_const", const="parquet",
+                      help="Parquet (needs pyarrow: pip install 'rtctl[parquet]')")
+    export.add_argument("--out", metavar="PATH", help="the new file (default: the first RECORDING's name with "
+                                                      ".csv or .parquet, beside it); never overwritten")
+
+    info = _subparser(sub, "record-info", "print a recording's channels, duration, rows and faults",
+                      _RECORD_INFO_EXAMPLES)
+    info.add_argument("recording", nargs="+", metavar="RECORDING",
+                      help="a recording (.mcap or .csv); several: the files of one run, oldest first")
+    info.add_argument("--json", action="store_true", help="print it as JSON")
     return parser
 
 
@@ -471,13 +544,63 @@ def cmd_keys(args) -> int:
     return EXIT_OK
 
 
+def cmd_plot(args) -> int:
+    from pathlib import Path
+
+    from rtctl.runtime.recording import open_recordings
+    from rtctl.tools.plot import plot_recording
+    first = Path(args.recording[0])
+    out = Path(args.out) if args.out else first.with_name(first.stem + "-plots")
+    for path in plot_recording(open_recordings(args.recording), out):
+        print(path)
+    return EXIT_OK
+
+
+def cmd_report(args) -> int:
+    from pathlib import Path
+
+    from rtctl.runtime.recording import open_recordings
+    from rtctl.tools.plot import MISSING_MATPLOTLIB, available
+    from rtctl.tools.report import report_format, write_report
+    first = Path(args.recording[0])
+    out = Path(args.out) if args.out else first.with_name(first.stem + "-report.html")
+    fmt = report_format(out)                # a bad --out is refused before the recording is read
+    if not available():
+        print(f"rtctl: warning: the page has no figures: {MISSING_MATPLOTLIB}", file=sys.stderr)
+    for path in write_report(open_recordings(args.recording), out, fmt):
+        print(path)
+    return EXIT_OK
+
+
+def cmd_export(args) -> int:
+    from pathlib import Path
+
+    from rtctl.runtime.recording import open_recordings
+    from rtctl.tools.export import export
+    first = Path(args.recording[0])
+    out = args.out or str(first.with_suffix("." + args.fmt))
+    print(export(open_recordings(args.recording), out, args.fmt))
+    return EXIT_OK
+
+
+def cmd_record_info(args) -> int:
+    import json
+
+    from rtctl.runtime.recording import open_recordings
+    from rtctl.tools.export import format_info, info
+    d = info(open_recordings(args.recording))
+    print(json.dumps(d, indent=2) if args.json else format_info(d))
+    return EXIT_OK
+
+
 def cmd_bench(args) -> int:
     from rtctl.tools import bench
     return bench.main(args)
 
 
 COMMANDS = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "tune": cmd_tune, "status": cmd_status,
-            "ctl": cmd_ctl, "emulate": cmd_emulate, "keys": cmd_keys, "bench": cmd_bench}
+            "ctl": cmd_ctl, "emulate": cmd_emulate, "keys": cmd_keys, "bench": cmd_bench, "plot": cmd_plot,
+            "report": cmd_report, "export": cmd_export, "record-info": cmd_record_info}
 
 
 def exit_code(error: RtctlError) -> int:

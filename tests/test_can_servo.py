@@ -29,6 +29,7 @@ from rtctl.emulators.cia402 import DriveEmulator, inject_over_can
 from rtctl.model.errors import ConfigError, DriverError
 from rtctl.runtime import runner
 from rtctl.runtime.config import load_run
+from rtctl.runtime.recording import open_recording
 from rtctl.tools.emulate import build_emulator
 
 from support import RTCTL, wait_for
@@ -438,3 +439,16 @@ def test_any_frame_is_counted_used_or_a_fault_never_a_crash(idle_driver, can_id,
     bus_off = error and bool(can_id & co.CAN_ERR_BUSOFF)
     one_error_faults = error and d.options.bus_error_limit <= 1
     assert (d.fault is not None) == (emcy_error or bus_off or one_error_faults), (msg, d.fault)
+
+
+def test_the_drives_own_torque_statusword_and_emcy_are_recorded(tmp_path):
+    path = tmp_path / "can.mcap"
+    can_run(f"telemetry.path={path}", duration=0.25)
+    rec = open_recording(path)
+    assert rec.topics["/rtctl/drive"] == ["t", "tau1_drive", "statusword1", "emcy1", "tau2_drive", "statusword2",
+                                          "emcy2"]
+    for j in (1, 2):
+        assert np.all((rec.column(f"statusword{j}").astype(int) & 0x6F) == 0x27)     # operation enabled
+        assert np.all(rec.column(f"emcy{j}") == 0.0)                                  # no EMCY came
+        # the torque a drive reports by TPDO2 at a SYNC is the one it was commanded a tick before
+        np.testing.assert_array_equal(rec.column(f"tau{j}_drive")[1:], rec.column(f"tau{j}")[:-1])

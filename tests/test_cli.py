@@ -265,7 +265,8 @@ def test_python_m_rtctl_runs_a_command(tmp_path):
 
 
 # ====================================================================== help texts and their examples
-COMMANDS = ("run", "check", "compare", "tune", "status", "ctl", "emulate", "keys", "bench")
+COMMANDS = ("run", "check", "compare", "tune", "status", "ctl", "emulate", "keys", "bench", "plot", "report", "export",
+            "record-info")
 # What the examples' long runs are cut to here; the rest of each command line is run as printed.
 SHORT = {"--duration": "0.2", "--budget": "1", "--jobs": "1", "--seconds": "1"}
 

@@ -31,7 +31,8 @@ def compiled_signatures() -> int:
 
 @pytest.mark.parametrize("backend", ["analytic", "pymunk"])
 @pytest.mark.parametrize("controller", ["dnbs", "pid", "pd_gravity", "computed_torque"])
-def test_no_kernel_compiles_inside_the_loop(monkeypatch, tmp_path, backend, controller):
+@pytest.mark.parametrize("recording", ["t.csv", "t.mcap"])
+def test_no_kernel_compiles_inside_the_loop(monkeypatch, tmp_path, backend, controller, recording):
     seen = {}
     original = Loop.run
 
@@ -43,7 +44,7 @@ def test_no_kernel_compiles_inside_the_loop(monkeypatch, tmp_path, backend, cont
 
     monkeypatch.setattr(Loop, "run", instrumented)
     cfg = load_run(DEFAULT, [f"driver.backend={backend}", "loop.duration=0.05",
-                             f"telemetry.path={tmp_path / 't.csv'}"]
+                             f"telemetry.path={tmp_path / recording}"]
                    + ([] if controller == "dnbs" else [f"controller={REPO}/config/controllers/{controller}.yaml"]))
     runner.execute(runner.build(cfg))
     assert seen["after"] == seen["before"]

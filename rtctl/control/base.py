@@ -36,6 +36,9 @@ class Controller(ABC):
     decentralized: ClassVar[bool]
     model_based: ClassVar[bool]
     Params: ClassVar[type]
+    # Internals recorded beside each tick (the recording's controller channel): column names, "{}" for the
+    # joint's number; :meth:`probe` fills them.
+    PROBES: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, robot: Robot, params, period: float):
         self.robot = robot
@@ -55,10 +58,17 @@ class Controller(ABC):
         ``ref``: the reference, shape (N, REF_WIDTH), columns of :mod:`rtctl.model.trajectory`.
         """
 
+    def probe(self, q: np.ndarray, dq: np.ndarray, ref: np.ndarray, out: np.ndarray) -> None:
+        """After :meth:`step` with the same arguments: write joint i's internals (PROBES) into
+        ``out[i]``, shape (N, len(PROBES)).  Reads the controller's memory, changes nothing, allocates
+        nothing."""
+
     def warmup(self) -> None:
-        """Compile every kernel by running one step on zeros and a health check, then reset."""
+        """Compile every kernel by running one step on zeros, a probe and a health check, then reset."""
         n = self.n_joints
-        self.step(np.zeros(n), np.zeros(n), np.zeros((n, REF_WIDTH)), np.zeros(n))
+        q, ref = np.zeros(n), np.zeros((n, REF_WIDTH))
+        self.step(q, q, ref, np.zeros(n))
+        self.probe(q, q, ref, np.zeros((n, len(self.PROBES))))
         self.is_finite()
         self.reset()
 

@@ -163,7 +163,7 @@ class RunConfig:
                                              doc="checks of each measurement before the controller")
     realtime: RealtimeConfig = param(default_factory=RealtimeConfig, doc="scheduling, memory and GC "
                                                                          "for --realtime runs")
-    telemetry: TelemetryConfig = param(default_factory=TelemetryConfig, doc="per-tick CSV output")
+    telemetry: TelemetryConfig = param(default_factory=TelemetryConfig, doc="the run's recording (MCAP or CSV)")
     status: StatusConfig = param(default_factory=StatusConfig, doc="live state for `rtctl status`")
     commands: CommandsConfig = param(default_factory=CommandsConfig, doc="operator commands for `rtctl ctl`")
     name: str = param("", doc="a name for this run, shown in logs")

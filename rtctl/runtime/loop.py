@@ -143,6 +143,24 @@ def _record(block, r, t, cols, ref, q, dq, q_true, dq_true, tau_cmd, tau, extra,
 
 
 @njit(cache=True)
+def _record_joints(block, r, values, first):
+    """values (N, m) into the row from column ``first`` on, joint by joint (telemetry.joint_columns)."""
+    row = block[r]
+    m = values.shape[1]
+    for i in range(values.shape[0]):
+        for k in range(m):
+            row[first + i * m + k] = values[i, k]
+
+
+def _first_column(telemetry: TelemetryWriter | None, formats: tuple[str, ...]) -> int:
+    """The column of joint 1's first value of ``formats`` (a driver's FEEDBACK, a controller's PROBES),
+    or -1: none recorded."""
+    if telemetry is None or not formats or formats[0].format(1) not in telemetry.columns:
+        return -1
+    return telemetry.columns.index(formats[0].format(1))
+
+
+@njit(cache=True)
 def _at_rest(dq, rest_speed):
     for i in range(dq.shape[0]):
         if not abs(dq[i]) < rest_speed:
@@ -213,6 +231,9 @@ class Loop:
         self.timing = TickTiming()
         self.cols = column_index(telemetry.columns, n) if telemetry else None
         self.first_extra = telemetry.columns.index(EXTRA_COLUMNS[0]) if telemetry else 0
+        self.probes = np.zeros((n, len(controller.PROBES)))
+        self.feedback_at = _first_column(telemetry, driver.FEEDBACK)
+        self.probes_at = _first_column(telemetry, controller.PROBES)
         self.state = HOLD
         self.started = False
         self.ref_tick = -1          # the tick self.ref was evaluated for: a transition starts from it
@@ -254,6 +275,7 @@ class Loop:
             block = np.zeros((1, len(self.telemetry.columns)))
             _record(block, 0, 0.0, self.cols, self.ref, self.meas.q, self.meas.dq, self.meas.q_true,
                     self.meas.dq_true, self.tau_cmd, np.zeros(n), self.extra, self.first_extra)
+            _record_joints(np.zeros((1, self.probes.size)), 0, self.probes, 0)
 
     def run(self, n_ticks: int | None) -> LoopResult:
         """Run ticks 0 .. n_ticks-1, or until finished when n_ticks is None.  The driver must be enabled."""
@@ -529,4 +551,9 @@ class Loop:
         m = self.meas
         _record(tel.block, tel.row, k * self.period, self.cols, self.ref, m.q, m.dq, m.q_true, m.dq_true,
                 self.tau_cmd, self.driver.applied, extra, self.first_extra)
+        if self.feedback_at >= 0:
+            _record_joints(tel.block, tel.row, self.driver.feedback, self.feedback_at)
+        if self.probes_at >= 0:
+            self.controller.probe(m.q, m.dq, self.ref, self.probes)
+            _record_joints(tel.block, tel.row, self.probes, self.probes_at)
         tel.advance()

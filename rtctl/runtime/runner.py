@@ -41,6 +41,7 @@ compare, tune, the tests), installs it while the drives are open:
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -56,10 +57,10 @@ from rtctl.drivers import driver_class
 from rtctl.drivers.base import Driver
 from rtctl.model.errors import ConfigError, RtctlError
 from rtctl.model.trajectory import Trajectory, build_trajectory, warm_up_playable
-from rtctl.runtime import weights
+from rtctl.runtime import recording, weights
 from rtctl.runtime.clock import RealtimeClock, SimulatedClock
 from rtctl.runtime.config import RunConfig
-from rtctl.runtime.loop import EXTRA_COLUMNS, Loop, LoopResult, StopRequests, lifecycle
+from rtctl.runtime.loop import Loop, LoopResult, StopRequests, lifecycle
 from rtctl.runtime.motion import Motion, motion_limits
 from rtctl.runtime.notify import Notifier
 from rtctl.runtime.output import emit
@@ -68,7 +69,7 @@ from rtctl.runtime.realtime import RealtimeSetup
 from rtctl.runtime.states import STATE_NAMES
 from rtctl.runtime.stats import TrackingStats
 from rtctl.runtime.supervisor import Supervisor
-from rtctl.runtime.telemetry import TelemetryWriter, columns_for
+from rtctl.runtime.telemetry import TelemetryWriter
 from rtctl.runtime.watchdogs import Fault, Watchdogs
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
@@ -249,7 +250,7 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
     grants = []
     try:
         if cfg.telemetry.path:
-            telemetry = TelemetryWriter.from_config(cfg.telemetry, columns_for(driver.n_joints, EXTRA_COLUMNS))
+            telemetry = recording.writer_for(cfg.telemetry, cfg, driver, controller)
         clock = RealtimeClock(period, cfg.realtime.spin_margin_us * 1e-6) if realtime else SimulatedClock(period)
         commands = os.path.expandvars(cfg.commands.socket) if realtime else ""
         loop = make_loop(parts, clock, telemetry, stop.requests, wait=bool(commands))
@@ -294,22 +295,32 @@ def execute(parts: Parts, started: float | None = None, load_weights: str | None
         why = loop.stop.reason if loop is not None and loop.stop else "run complete"
         notifier.stopping(f"stopped: {why}")
         notifier.close()
-        lost = _close_telemetry(telemetry)
-        if lost is not None and result is None:
-            log(f"warning: {lost}")     # an error is on its way out: it is what the run ends with
-    if lost is not None:
-        result = _telemetry_lost_at_close(result, lost, period, log)
-    if save_weights:
-        _save_weights(save_weights, controller, result, log)
-    return _summary(parts, result, loop, started, load_weights, grants)
+        if result is None:              # an error is on its way out: it is what the run ends with
+            if (lost := _close_telemetry(telemetry)) is not None:
+                log(f"warning: {lost}")
+        elif telemetry is not None:
+            lost = telemetry.flush()    # every row written; the file stays open for the summary
+    summary = None
+    try:
+        if lost is not None:
+            result = _telemetry_lost_at_close(result, lost, period, log)
+        if save_weights:
+            _save_weights(save_weights, controller, result, log)
+        summary = _summary(parts, result, loop, started, load_weights, grants)
+    finally:
+        if (late := _close_telemetry(telemetry, summary)) is not None:
+            log(f"warning: {late}")     # the rows are written; the file's end (its index) is not
+    return summary
 
 
-def _close_telemetry(telemetry: TelemetryWriter | None) -> RtctlError | None:
-    """Flush and close; the write error the loop did not see (the last rows, written by close), or None."""
+def _close_telemetry(telemetry: TelemetryWriter | None, summary: dict | None = None) -> RtctlError | None:
+    """Flush and close, the summary kept in the file where its format can; the write error nobody
+    took yet, or None."""
     if telemetry is None:
         return None
     try:
-        telemetry.close()
+        telemetry.close({recording.SUMMARY_METADATA: {"json": json.dumps(summary, default=str)}} if summary
+                        else None)
     except RtctlError as exc:
         return exc
     return None

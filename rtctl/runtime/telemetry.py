@@ -1,12 +1,16 @@
-"""Telemetry: one CSV row per tick, written to disk by a background thread.
+"""Telemetry: one row per tick, written to disk by a background thread.
 
 The tick never touches the file (no I/O in the loop).  It fills row
 ``writer.row`` of the preallocated ``writer.block`` and calls
 :meth:`TelemetryWriter.advance`; full blocks go through a queue to a thread
-that formats each one as CSV text and writes it straight to the file (no
-buffer in between), so a crash or SIGKILL leaves every written row on disk
-and only the last line possibly incomplete.  :func:`read_telemetry` drops
-such a line.
+that encodes each one and writes it straight to the file (no buffer in
+between), so a crash or SIGKILL leaves every written block on disk.  The
+encoder is the file format: :class:`CsvEncoder` here (a header line, one line
+per row; only the last line of a killed run may be incomplete, and
+:func:`read_telemetry` drops it), or rtctl.runtime.mcapfile's MCAP (a chunk
+per block; rtctl.runtime.recording chooses and reads both).  An encoder's
+``begin()`` gives a file's first bytes, ``rows(block)`` a block's, and
+``end(metadata)`` its last, written when the file is closed or rotated.
 
 A write that fails (a full disk: ENOSPC; a pipe whose reader left: EPIPE)
 is cut back to the last complete block, so the file holds complete lines
@@ -98,6 +102,12 @@ def columns_for(n_joints: int, extra: tuple[str, ...] | list[str] = ()) -> list[
     return names + list(extra)
 
 
+def joint_columns(formats: tuple[str, ...], n_joints: int) -> list[str]:
+    """Per-joint column names from ``formats`` ("{}": the joint's number from 1), joint by joint:
+    a driver's FEEDBACK, a controller's PROBES."""
+    return [f.format(i) for i in range(1, n_joints + 1) for f in formats]
+
+
 def joint_column(i: int, field: int) -> int:
     """Column index of ``field`` (Q_REF ... TAU) of joint ``i`` counted from 0."""
     return 1 + i * JOINT_STRIDE + field
@@ -105,9 +115,13 @@ def joint_column(i: int, field: int) -> int:
 
 @dataclass(frozen=True)
 class TelemetryConfig:
-    path: str = param("", doc="CSV file written during the run; $VARS and strftime fields (%Y%m%d-%H%M%S) "
-                              "are expanded, the strftime fields again for each rotated file; never "
-                              "overwrites a file; empty: no telemetry")
+    path: str = param("", doc="the recording written during the run; $VARS and strftime fields "
+                              "(%Y%m%d-%H%M%S) are expanded, the strftime fields again for each rotated "
+                              "file; never overwrites a file; empty: no telemetry")
+    format: str = param("auto", choices=("auto", "mcap", "csv"),
+                        doc="mcap (channels, indexed, for Foxglove and PlotJuggler) or csv (one line per tick); "
+                            "auto: csv for a path ending in .csv, mcap otherwise")
+    compression: str = param("zstd", choices=("zstd", "none"), doc="MCAP chunk compression")
     # le: three blocks are preallocated (locked in RAM under realtime.mlockall) and the writer holds a
     # block's CSV text twice while it joins it, ~1 kB a row for 2 joints: 100 000 rows is some 15 MB a
     # block and 100 MB at the writer's peak (more joints, more), and already one write per 250 s at 2.5 ms.
@@ -124,6 +138,24 @@ class TelemetryConfig:
                              "runs'; older ones are deleted, oldest first; 0: keep all", ge=0)
 
 
+class CsvEncoder:
+    """The CSV of a file: the header line, then one line per row; nothing after the last row."""
+
+    suffix = ".csv"
+
+    def __init__(self, columns):
+        self._header = (",".join(columns) + "\n").encode("utf-8")
+
+    def begin(self) -> bytes:
+        return self._header
+
+    def rows(self, rows: np.ndarray) -> bytes:
+        return _format_rows(rows)
+
+    def end(self, metadata: dict[str, dict[str, str]] | None = None) -> bytes:
+        return b""
+
+
 def _format_rows(rows: np.ndarray) -> bytes:
     """CSV lines for ``rows``; repr gives the shortest text that reads back as the same float."""
     parts = []
@@ -134,7 +166,7 @@ def _format_rows(rows: np.ndarray) -> bytes:
 
 
 class TelemetryWriter:
-    """Rows of float64 into CSV files, written off the control thread.
+    """Rows of float64 into files, encoded (``encoder``; default CSV) and written off the control thread.
 
     ``path``: the file, created (an existing one is refused, see the module
     docstring); the header is written at once.  With ``strftime=True`` it is
@@ -167,7 +199,7 @@ class TelemetryWriter:
 
     def __init__(self, path, columns, chunk_rows: int = 400, *, fsync: bool = False,
                  pool_blocks: int = 3, rotate_bytes: int = 0, rotate_seconds: float = 0.0, keep: int = 0,
-                 strftime: bool = False):
+                 strftime: bool = False, encoder=None):
         if chunk_rows < 1 or pool_blocks < 1:
             raise ValueError(f"chunk_rows and pool_blocks must be >= 1, got {chunk_rows}, {pool_blocks}")
         if rotate_bytes < 0 or keep < 0 or not rotate_seconds >= 0.0 or math.isinf(rotate_seconds):
@@ -187,7 +219,7 @@ class TelemetryWriter:
         self.files_created = 0
         self.files_deleted = 0
         self.delete_failures: collections.deque[str] = collections.deque(maxlen=10)
-        self._header = (",".join(self.columns) + "\n").encode("utf-8")
+        self._encoder = CsvEncoder(self.columns) if encoder is None else encoder
         self._shape = (chunk_rows, len(self.columns))
         self._names = _Names(os.fspath(path), strftime)
         self._size = 0              # bytes of complete lines in the file: where a failed write is cut back to
@@ -211,12 +243,12 @@ class TelemetryWriter:
         self.thread.start()
 
     @classmethod
-    def from_config(cls, cfg: TelemetryConfig, columns, *, pool_blocks: int = 3) -> TelemetryWriter:
+    def from_config(cls, cfg: TelemetryConfig, columns, *, pool_blocks: int = 3, encoder=None) -> TelemetryWriter:
         """The writer a run file's ``telemetry`` section asks for: ``$VARS`` expanded once, strftime
-        fields at each file's opening."""
+        fields at each file's opening; ``encoder`` the format's (default: CSV)."""
         return cls(os.path.expandvars(cfg.path), columns, cfg.chunk_rows, fsync=cfg.fsync,
                    pool_blocks=pool_blocks, rotate_bytes=cfg.rotate_bytes, rotate_seconds=cfg.rotate_seconds,
-                   keep=cfg.keep, strftime=True)
+                   keep=cfg.keep, strftime=True, encoder=encoder)
 
     # --- opening ---------------------------------------------------------------
 
@@ -245,7 +277,7 @@ class TelemetryWriter:
         f = open(fd, "wb", buffering=0)     # unbuffered: see _write
         st = os.fstat(fd)
         try:
-            self._size = _write_all(f, self._header)
+            self._size = _write_all(f, self._encoder.begin())
         except OSError as e:
             _close_quietly(f)
             if not self._stream:
@@ -332,19 +364,37 @@ class TelemetryWriter:
         self.extra_blocks += 1
         return np.zeros(self._shape)
 
-    def close(self) -> None:
-        """Write the rows not yet handed off, stop the thread, close the file.
+    def flush(self) -> RtctlError | None:
+        """Write the rows not yet handed off and wait until the thread has written every block; the
+        file stays open (for :meth:`close`'s metadata).  Returns the write error not yet taken, if any."""
+        if self._closed:
+            return None
+        self._hand_off_rest()
+        written = threading.Event()
+        self._full.put(written)
+        written.wait()
+        return self.take_error()
 
-        Safe to call twice.  Raises a pending write error.
+    def _hand_off_rest(self) -> None:
+        if self.row:
+            self._full.put((self.block, self.row))
+            self.block = self._free.popleft() if self._free else self._grow()
+            self.row = 0
+
+    def close(self, metadata: dict[str, dict[str, str]] | None = None) -> None:
+        """Write the rows not yet handed off, stop the thread, end and close the file.
+
+        ``metadata``: named string maps the format keeps at the file's end (MCAP: Metadata records,
+        such as the run's summary; CSV has nowhere to put them).  Safe to call twice.  Raises a
+        pending write error.
         """
         if self._closed:
             return
         self._closed = True
-        if self.row:
-            self._full.put((self.block, self.row))
-            self.row = 0
+        self._hand_off_rest()
         self._full.put(None)
         self.thread.join()
+        self._end_file(metadata)
         try:
             self._file.close()
         except OSError as e:
@@ -382,6 +432,9 @@ class TelemetryWriter:
 
     def _drain(self) -> None:
         while (item := self._full.get()) is not None:
+            if isinstance(item, threading.Event):
+                item.set()          # flush(): every block before it is written
+                continue
             block, n = item
             if self._error is None:
                 try:
@@ -403,7 +456,7 @@ class TelemetryWriter:
         try:
             # unbuffered: a failed write leaves no bytes behind in a buffer that a later flush or close
             # would append after the file has been cut back to complete lines
-            written = _write_all(self._file, _format_rows(rows))
+            written = _write_all(self._file, self._encoder.rows(rows))
             if self.fsync:
                 os.fsync(self._file.fileno())
         except OSError as e:
@@ -433,8 +486,12 @@ class TelemetryWriter:
             self._fail(f"cannot create telemetry file {failed.shown}: {failed.reason}")
             return
         st = os.fstat(f.fileno())
+        if not self._end_file():       # the old file's trailer failed: the fault names it
+            _close_quietly(f)
+            self._unlink_created(name, st)
+            return
         try:
-            size = _write_all(f, self._header)
+            size = _write_all(f, self._encoder.begin())
         except OSError as e:
             _close_quietly(f)
             self._unlink_created(name, st)
@@ -447,6 +504,23 @@ class TelemetryWriter:
         except OSError as e:        # its rows were written; the OS's late complaint is still a fault
             self._fail(f"closing telemetry file {old_path} failed: {_reason(e)}")
         self._created(self.path, name, st)
+
+    def _end_file(self, metadata: dict[str, dict[str, str]] | None = None) -> bool:
+        """Write the format's trailer (MCAP: its index and footer) to the current file; False, with the
+        fault set, if that failed.  Nothing after a failed write: the file ends at its last whole block."""
+        if self._error is not None:
+            return False
+        try:
+            data = self._encoder.end(metadata)
+            if data:
+                self._size += _write_all(self._file, data)
+                if self.fsync:
+                    os.fsync(self._file.fileno())
+        except OSError as e:
+            self._cut_back()
+            self._set_error(e)
+            return False
+        return True
 
     def _create_next(self):
         """The next file: the pattern expanded now, a sequence number if that name is taken."""

@@ -174,6 +174,8 @@ class CanServo(CyclicCanDriver):
     """CiA 402 drives over CAN (see module doc).  ``bus`` may be given already open (tests)."""
 
     Options = CanServoOptions
+    # torque actual (0x6077 by TPDO2, Nm at the joint), the statusword, the last EMCY code (0: none yet)
+    FEEDBACK = ("tau{}_drive", "statusword{}", "emcy{}")
     backend = "can_servo"
 
     def __init__(self, robot: Robot, period: float, options: CanServoOptions, bus: can.BusABC | None = None):
@@ -485,10 +487,12 @@ class CanServo(CyclicCanDriver):
             return
         if number == 0:
             self.statusword[i] = sw
+            self.feedback[i, 1] = sw
             self._pos[i] = pos
         else:
             self._vel[i] = vel
             self.torque_actual[i] = self.scales[i].sign * torque * self._nm_per_permille[i]
+            self.feedback[i, 0] = self.torque_actual[i]
         self._got |= 1 << (2 * i + number)
 
     def _on_short_tpdo(self, i: int, number: int, length: int) -> None:
@@ -508,6 +512,7 @@ class CanServo(CyclicCanDriver):
         self.counters["emcy"] += 1
         self.counters[f"emcy_0x{e.code:04X}"] += 1
         self._last_emcy[i] = e.code
+        self.feedback[i, 2] = e.code
         if self._emcy_noted < MAX_EMCY_EVENTS:
             self._emcy_noted += 1
             more = "; further EMCYs are only counted" if self._emcy_noted == MAX_EMCY_EVENTS else ""

@@ -121,6 +121,7 @@ class MitServo(CyclicCanDriver):
     """AK motors over the MIT protocol (see module doc).  ``bus`` may be given already open (tests)."""
 
     Options = MitServoOptions
+    FEEDBACK = ("tau{}_drive",)          # the torque each reply reports, Nm at the joint
     backend = "mit_servo"
 
     def __init__(self, robot: Robot, period: float, options: MitServoOptions, bus: can.BusABC | None = None):
@@ -260,4 +261,5 @@ class MitServo(CyclicCanDriver):
         self._p[i] = reply.p
         self._v[i] = reply.v
         self.torque_actual[i] = self.sign[i] * reply.t
+        self.feedback[i, 0] = self.torque_actual[i]
         self._got[i] = True

@@ -5,7 +5,7 @@ import numpy as np
 
 from rtctl.control.base import Controller
 from rtctl.control.dnbs.bank import Bank
-from rtctl.control.dnbs.kernel import banks_finite, dnbs_step
+from rtctl.control.dnbs.kernel import banks_finite, dnbs_probe, dnbs_step
 from rtctl.control.dnbs.layout import ALPHA_INPUTS, HYPER_LAST, U_INPUTS
 from rtctl.control.dnbs.params import E2_SIGNS, JointNetworks, Params
 from rtctl.model.errors import ConfigError
@@ -25,6 +25,22 @@ def _check_joint(key: str, joint: JointNetworks, e1_rate: str, period: float) ->
                               f"whole weight every {period * 1e3:g} ms tick; keep it below {1 / period:g}")
 
 
+# u's nodes named for what they estimate (PROBES after the weight norms), by their exponents of [x1, x2, alpha]:
+# the constant node, and the smooth sign of the commanded velocity tanh(c alpha)^3.
+NAMED_U_NODES = ((0, 0, 0), (0, 0, 3))
+
+
+def _named_nodes(bank: Bank) -> np.ndarray:
+    """Per joint, the index of each of NAMED_U_NODES in its term set, or -1."""
+    out = np.full((len(bank.nets), len(NAMED_U_NODES)), -1, dtype=np.int64)
+    for i in range(len(bank.nets)):
+        for k, exps in enumerate(NAMED_U_NODES):
+            hits = np.flatnonzero((bank.E[i, :bank.L[i]] == exps).all(axis=1))
+            if hits.size:
+                out[i, k] = hits[0]
+    return out
+
+
 class DNBS(Controller):
     """Decentralized neural backstepping: two EKF-trained HONNs per joint.
 
@@ -39,6 +55,9 @@ class DNBS(Controller):
     decentralized = True
     model_based = False
     Params = Params
+    # u_bias: u's constant node (the integrator); friction: the weight of tanh(c alpha)^3, Nm (docs/dnbs.md)
+    PROBES = ("dnbs{}_alpha", "dnbs{}_e1", "dnbs{}_e2", "dnbs{}_w1_norm", "dnbs{}_w2_norm", "dnbs{}_u_bias",
+              "dnbs{}_friction")
 
     def __init__(self, robot, params: Params, period: float):
         super().__init__(robot, params, period)
@@ -54,6 +73,8 @@ class DNBS(Controller):
         self._draw_initial_weights(params.seed)
         self._args = ((self._e2_sign, params.train_first, params.e1_rate == "ahead")
                       + self.alpha.args() + self.u.args())
+        self._probe_args = (self._e2_sign, self.alpha.L, self.alpha.W, self.alpha.hyper, self.alpha.N,
+                            self.u.L, self.u.W, self.u.N, _named_nodes(self.u))
         self.reset()
 
     def _draw_initial_weights(self, seed: int) -> None:
@@ -71,6 +92,9 @@ class DNBS(Controller):
 
     def step(self, q, dq, ref, tau) -> None:
         dnbs_step(q, dq, ref, tau, *self._args)
+
+    def probe(self, q, dq, ref, out) -> None:
+        dnbs_probe(q, dq, ref, out, *self._probe_args)
 
     def state_dict(self) -> dict[str, np.ndarray]:
         out = {}

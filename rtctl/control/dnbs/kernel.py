@@ -157,6 +157,34 @@ def dnbs_step(q, dq, ref, tau, e2_sign, train_first, rate_ahead,
 
 
 @njit(cache=True)
+def _norm(w):
+    """|w| without a temporary array (the tick allocates nothing)."""
+    total = 0.0
+    for x in w:
+        total += x * x
+    return np.sqrt(total)
+
+
+@njit(cache=True)
+def dnbs_probe(q, dq, ref, out, e2_sign, L1, W1, Y1, N1, L2, W2, N2, nodes2):
+    """PROBES of every joint after a step: alpha = w1 . S1 (eq. 24; the S1 of that step, and the weights
+    it used when train_first, the default; otherwise the weights the next tick uses), e1, e2 (eq. 26),
+    |w1|, |w2|, and the weights of u's named nodes ``nodes2[i]`` (index, or -1: no such node)."""
+    for i in range(q.shape[0]):
+        a = L1[i]
+        b = L2[i]
+        alpha = _clip(honn_output(W1[i, :a], N1[i, NODE_S, :a]), Y1[i, HYPER_OUT])
+        out[i, 0] = alpha
+        out[i, 1] = ref[i, REF_Q] - q[i]
+        out[i, 2] = e2_sign * (alpha - dq[i])
+        out[i, 3] = _norm(W1[i, :a])
+        out[i, 4] = _norm(W2[i, :b])
+        for k in range(nodes2.shape[1]):
+            node = nodes2[i, k]
+            out[i, 5 + k] = W2[i, node] if node >= 0 else np.nan
+
+
+@njit(cache=True)
 def banks_finite(W1, P1, W2, P2):
     """True if no weight or covariance of any joint is NaN or infinite (one
     kernel call, as the loop asks every tick)."""
