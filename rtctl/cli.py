@@ -150,10 +150,19 @@ drives, mit_servo: MIT-protocol motors); their own options (faults to inject,
 rated torques, the arm's start) are the run file's emulator section (rtctl keys
 emulator).
 
+--control PATH also serves a Unix socket at PATH (root and this user only)
+through which another process, e.g. a soak harness, sends one JSON line per
+connection and reads one back: {"command": "identify"} (which drives these
+are), {"command": "inject", "kind": "emcy", "joint": 1} (a fault of the
+emulator section's kinds, now) or {"command": "record"} (what each drive
+received and sent, its power-state transitions). The socket is removed at
+exit. The whole protocol: docs/can.md.
+
 examples:
   rtctl emulate config/can_udp.yaml &         # the drives, in the background
   rtctl run config/can_udp.yaml               # the daemon, through the bus
   kill %1                                     # stop the drives (SIGTERM)
+  rtctl emulate config/can_udp.yaml --control /tmp/rtctl-emulator.sock &
 """
 
 _KEYS_EXAMPLES = """\
@@ -214,6 +223,18 @@ last whole chunk, and its faults are read from the fault column.
 examples:
   rtctl record-info run.mcap
   rtctl record-info /var/lib/rtctl/arm/telemetry-*.mcap --json
+"""
+
+_SOAK_EXAMPLES = """\
+The daemon runs as the systemd unit runs it, against rtctl emulate of its run
+file in a process of its own (or the real drives: a campaign of drives: bus,
+operator commands and stops only). Exit 0 when every event got its expected
+reaction and every invariant held, 1 naming the first that failed; Ctrl-C
+ends the soak early and reports what ran. docs/soak.md.
+
+examples:
+  rtctl soak config/soak/ci.yaml --out soak-ci
+  rtctl soak config/soak/rig_1h.yaml
 """
 
 _BENCH_EXAMPLES = """\
@@ -302,6 +323,8 @@ def _parser() -> argparse.ArgumentParser:
     emulate = _subparser(sub, "emulate", "run the emulated drives of a can_servo or mit_servo run file until "
                                          "SIGTERM or SIGINT", _EMULATE_EXAMPLES)
     _add_config_args(emulate, optional=False)
+    emulate.add_argument("--control", metavar="PATH", help="serve a control socket at PATH: identify, inject "
+                                                           "faults, read the drives' record (see below)")
 
     keys = _subparser(sub, "keys", "list every config key with its type, unit, range, default and description",
                       _KEYS_EXAMPLES)
@@ -343,6 +366,11 @@ def _parser() -> argparse.ArgumentParser:
     info.add_argument("recording", nargs="+", metavar="RECORDING",
                       help="a recording (.mcap or .csv); several: the files of one run, oldest first")
     info.add_argument("--json", action="store_true", help="print it as JSON")
+
+    soak = _subparser(sub, "soak", "run the daemon against its drives for a campaign of events, check the "
+                                   "invariants, write a report", _SOAK_EXAMPLES)
+    soak.add_argument("campaign", metavar="CAMPAIGN.yaml", help="the campaign (config/soak/)")
+    soak.add_argument("--out", metavar="DIR", help="the report's folder (default: soak-NAME-YYYYmmdd-HHMMSS)")
     return parser
 
 
@@ -534,7 +562,7 @@ def cmd_ctl(args) -> int:
 def cmd_emulate(args) -> int:
     from rtctl.tools.emulate import serve
     return serve(args.config, args.overrides, lambda message: print(f"rtctl emulate: {message}", file=sys.stderr,
-                                                                    flush=True))
+                                                                    flush=True), control=args.control)
 
 
 def cmd_keys(args) -> int:
@@ -593,6 +621,22 @@ def cmd_record_info(args) -> int:
     return EXIT_OK
 
 
+def cmd_soak(args) -> int:
+    from pathlib import Path
+
+    from rtctl.tools.soak.run import soak
+    out = Path(args.out or time.strftime(f"soak-{Path(args.campaign).stem}-%Y%m%d-%H%M%S"))
+    result = soak(args.campaign, out, log=lambda line: print(line, flush=True))
+    print(f"report: {out / 'report.md'}")
+    if result["interrupted"]:
+        print("rtctl: soak interrupted: the report covers what ran", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if not result["ok"]:
+        print(f"rtctl: soak failed: {result['first_failure']}", file=sys.stderr)
+        return EXIT_FAULT
+    return EXIT_OK
+
+
 def cmd_bench(args) -> int:
     from rtctl.tools import bench
     return bench.main(args)
@@ -600,7 +644,8 @@ def cmd_bench(args) -> int:
 
 COMMANDS = {"run": cmd_run, "check": cmd_check, "compare": cmd_compare, "tune": cmd_tune, "status": cmd_status,
             "ctl": cmd_ctl, "emulate": cmd_emulate, "keys": cmd_keys, "bench": cmd_bench, "plot": cmd_plot,
-            "report": cmd_report, "export": cmd_export, "record-info": cmd_record_info}
+            "report": cmd_report, "export": cmd_export, "record-info": cmd_record_info,
+            "soak": cmd_soak}
 
 
 def exit_code(error: RtctlError) -> int:

@@ -452,7 +452,7 @@ def test_an_unknown_fault_code_is_refused_with_an_abort(rig):
 
 def test_fault_kinds_are_the_documented_ones():
     assert FAULT_KINDS == ("drop_tpdo", "delay_tpdo", "stop_heartbeat", "emcy", "fault", "bus_off",
-                           "leave_operational", "short_tpdo", "refuse_enable")
+                           "leave_operational", "short_tpdo", "refuse_enable", "jump")
 
 
 # ------------------------------------------------------------------ never a crash

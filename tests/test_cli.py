@@ -407,8 +407,8 @@ def test_emulate_examples_run_the_drives_and_the_daemon_through_the_bus(tmp_path
 
     from support import check_local_channel
     examples = help_examples("emulate")
-    [drives] = [a for a in examples if a[-1] == "&"]
-    [daemon] = [a for a in examples if a[-1] != "&"]
+    drives = next(a for a in examples if a[-1] == "&")        # the first: the plain drives (then --control's)
+    [daemon] = [a for a in examples if a[1] == "run"]
     check_local_channel(load_run(REPO / drives[2]).driver.params.bus["channel"])
     on_our_port = ["--set", f"driver.bus.port={50000 + os.getpid() % 10000}"]   # no other test's frames
     cwd = example_dir(tmp_path)

@@ -206,15 +206,17 @@ def test_the_help_examples_work_as_printed(command, tmp_path):
         assert result.returncode == 0, f"{' '.join(argv)}: {result.stderr}"
 
 
-def without_matplotlib(*args: str) -> subprocess.CompletedProcess:
-    """rtctl's main in a Python where `import matplotlib` fails, as on a daemon's install."""
+def without_matplotlib(cwd, *args: str) -> subprocess.CompletedProcess:
+    """rtctl's main in a Python where `import matplotlib` fails, as on a daemon's install.  It runs in
+    ``cwd``, not the checkout: `python -c` puts the working directory first on sys.path, and the
+    checkout's rtctl/ is not the installed package (its drivers/ lives beside it)."""
     code = ("import sys; sys.modules['matplotlib'] = None; from rtctl.cli import main; "
             f"sys.exit(main({list(args)!r}))")
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=cwd)
 
 
 def test_plot_without_matplotlib_is_one_line_naming_the_extra_and_exit_2(runs, tmp_path):
-    result = without_matplotlib("plot", str(runs["pid"]), "--out", str(tmp_path / "figures"))
+    result = without_matplotlib(tmp_path, "plot", str(runs["pid"]), "--out", str(tmp_path / "figures"))
     assert result.returncode == 2
     assert result.stderr.splitlines() == ["rtctl: error: rtctl plot needs matplotlib: pip install 'rtctl[plot]'"]
     assert not (tmp_path / "figures").exists()
@@ -222,7 +224,7 @@ def test_plot_without_matplotlib_is_one_line_naming_the_extra_and_exit_2(runs, t
 
 def test_report_without_matplotlib_writes_the_page_without_figures_and_warns(runs, tmp_path):
     page = tmp_path / "run.md"
-    result = without_matplotlib("report", str(runs["pid"]), "--out", str(page))
+    result = without_matplotlib(tmp_path, "report", str(runs["pid"]), "--out", str(page))
     assert result.returncode == 0, result.stderr
     assert result.stderr.startswith("rtctl: warning: the page has no figures: rtctl plot needs matplotlib")
     assert "No figures: rtctl plot needs matplotlib" in page.read_text()

@@ -14,7 +14,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 
 import can
 import numpy as np
@@ -22,7 +22,7 @@ import numpy as np
 from rtctl.drivers.can.bus import open_bus
 from rtctl.drivers.sim.driver import initial_vector
 from rtctl.drivers.sim.pymunk_arm import PymunkArm, PymunkPlantOptions
-from rtctl.model.errors import ConfigError
+from rtctl.model.errors import ConfigError, RtctlError
 from rtctl.model.robot import Robot
 
 
@@ -33,8 +33,74 @@ def check_fault_joints(faults, n_joints: int) -> None:
             raise ConfigError(f"emulator.faults[{k}].joint: {fault.joint}, the robot has {n_joints} joints")
 
 
+TRANSITIONS_KEPT = 200        # power-state transitions a drive's record keeps, the latest
+
+
+class DriveRecord:
+    """What one emulated drive received, sent and did, for a process that checks invariants over a long run.
+
+    ``received`` and ``sent`` count frames per kind (the protocol names them);
+    ``state`` is the power state, and setting it to another value notes the
+    transition (wall time, from, to; the last :data:`TRANSITIONS_KEPT`) and the
+    time spent in ``enabled`` (the state that puts torque on the joint: CiA 402's
+    Operation enabled, the MIT motor mode), counted on the monotonic clock so
+    that a clock step does not bend it.  ``torque_while_disabled`` is the
+    protocol's to count: commands asking for torque that came while not enabled.
+    """
+
+    __slots__ = ("received", "sent", "enabled", "transitions", "enables", "torque_while_disabled",
+                 "last_disable_wall", "_state", "_enabled_s", "_enabled_since")
+
+    def __init__(self, state: str, enabled: str):
+        self.received: Counter = Counter()
+        self.sent: Counter = Counter()
+        self.enabled = enabled
+        self.transitions: deque = deque(maxlen=TRANSITIONS_KEPT)   # (time.time(), from, to)
+        self.enables = 0                  # times it entered ``enabled``
+        self.torque_while_disabled = 0
+        self.last_disable_wall: float | None = None   # time.time() when it last left ``enabled``
+        self._state = state
+        self._enabled_s = 0.0             # closed spells in ``enabled``, s
+        self._enabled_since: float | None = None       # monotonic, while in ``enabled``
+
+    @property
+    def state(self) -> str:
+        return self._state
+
+    @state.setter
+    def state(self, new: str) -> None:
+        old = self._state
+        if new == old:
+            return
+        wall, now = time.time(), time.monotonic()
+        self.transitions.append((wall, old, new))
+        if new == self.enabled:
+            self.enables += 1
+            self._enabled_since = now
+        elif old == self.enabled:
+            self._enabled_s += now - self._enabled_since
+            self._enabled_since = None
+            self.last_disable_wall = wall
+        self._state = new
+
+    def enabled_s(self, now: float) -> float:
+        """Seconds spent in ``enabled`` up to ``now`` (monotonic), the current spell included."""
+        ongoing = now - self._enabled_since if self._enabled_since is not None else 0.0
+        return self._enabled_s + ongoing
+
+    def snapshot(self, joint: int, node: int, now: float) -> dict:
+        """The record as plain data (JSON): ``joint`` from 1, ``node`` its bus id, ``now`` monotonic."""
+        return {"joint": joint, "node": node, "state": self._state, "received": dict(self.received),
+                "sent": dict(self.sent), "enabled_s": self.enabled_s(now), "enables": self.enables,
+                "torque_while_disabled": self.torque_while_disabled, "last_disable_wall": self.last_disable_wall,
+                "transitions": [list(t) for t in self.transitions]}
+
+
 class BusEmulator:
     thread_name = "bus-emulator"
+    protocol = ""                 # what identify() calls the emulated drives: "cia402", "mit"
+    fault_kinds: tuple = ()       # the kinds inject_fault() takes
+    Fault: type = object          # the protocol's fault class (a config dataclass with kind, joint, at, ...)
 
     def __init__(self, robot: Robot, period: float, substeps: int, initial_q: tuple[float, ...],
                  bus_options: dict, bus: can.BusABC | None = None):
@@ -48,6 +114,7 @@ class BusEmulator:
         self._own_bus = bus is None
         self.counters: Counter = Counter()
         self.steps = 0                                # plant periods simulated
+        self.runs = 0                                 # runs ended (the master's safe stop seen)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -73,6 +140,42 @@ class BusEmulator:
     def describe(self) -> str:
         """One line for the log: what is emulated."""
         return type(self).__name__
+
+    def drive_records(self) -> list[tuple[int, DriveRecord]]:
+        """(bus id, record) of each joint's drive, in joint order."""
+        raise NotImplementedError
+
+    def drive_extra(self, joint: int) -> dict:
+        """What the protocol adds to a drive's record (e.g. CiA 402's NMT state); called under the lock."""
+        return {}
+
+    # -- seen from another process -----------------------------------------------------
+    def identify(self) -> dict:
+        """What the emulated drives are, for a client that must know before it injects faults."""
+        return {"emulator": self.protocol, "joints": len(self.drive_records()),
+                "nodes": [node for node, _ in self.drive_records()], "fault_kinds": list(self.fault_kinds)}
+
+    def inject_fault(self, fault) -> None:
+        """Inject ``fault`` (an instance of :attr:`Fault`; its ``at`` is not looked at) now; thread-safe.
+        RtctlError if its joint is not one of the robot's."""
+        n = len(self.drive_records())
+        if not 1 <= fault.joint <= n:
+            raise RtctlError(f"joint {fault.joint}: the emulated robot has {n} joint{'s' if n != 1 else ''}")
+        with self._lock:
+            self._inject(fault)
+
+    def _inject(self, fault) -> None:
+        raise NotImplementedError
+
+    def record(self) -> dict:
+        """What the emulator did so far, as plain data: plant periods simulated, runs ended, its frame
+        counters and every drive's :class:`DriveRecord`, taken at one instant (under the lock)."""
+        with self._lock:
+            now = time.monotonic()
+            drives = [{**r.snapshot(j + 1, node, now), **self.drive_extra(j + 1)}
+                      for j, (node, r) in enumerate(self.drive_records())]
+            return {"emulator": self.protocol, "steps": self.steps, "runs": self.runs,
+                    "counters": dict(self.counters), "drives": drives}
 
     def serve(self, stop: threading.Event | None = None, poll: float = 0.005) -> None:
         """Answer frames until ``stop`` (or :meth:`stop`) is set."""
@@ -106,12 +209,13 @@ class BusEmulator:
         return False
 
 
-def serve_until_signalled(emulator: BusEmulator, log) -> int:
-    """``rtctl emulate``: serve ``emulator`` in this process until SIGTERM or SIGINT."""
+def serve_until_signalled(emulator: BusEmulator, log, also: str = "") -> int:
+    """``rtctl emulate``: serve ``emulator`` in this process until SIGTERM or SIGINT.  ``also`` is
+    added to the first log line (e.g. the control socket), which a parent process waits for."""
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        log(f"emulating {emulator.describe()}; stop with SIGTERM or SIGINT")
+        log(f"emulating {emulator.describe()}{'; ' + also if also else ''}; stop with SIGTERM or SIGINT")
         emulator.serve(stop)
     finally:
         emulator.stop()

@@ -64,7 +64,13 @@ EMCY, enter Fault, leave Operational, go bus-off (an error frame with the
 bus-off flag, then silence; python-can has no way to make a virtual
 controller bus-off), send TPDOs 2 bytes short of their mapping, refuse
 Enable operation (staying in Switched on, as a drive with its STO input
-open).
+open), ``jump``: send one TPDO whose position is off by ``offset`` rad (over
+SDO: 0x2001 in mrad; 0: 0.5 rad), then the true one again, a garbage
+measurement the master's plausibility check must catch.  From another
+process also through ``rtctl emulate --control`` (rtctl.tools.emulator_control),
+which reads each drive's record (:class:`rtctl.emulators.bus.DriveRecord`:
+frames received and sent per kind, its power-state transitions, time in
+Operation enabled, RPDOs asking for torque while not enabled).
 
 The arm moves only on SYNC: a period the master skips (a late real-time
 loop) is a SYNC not sent, and the emulated arm stands still for it, unlike a
@@ -98,7 +104,7 @@ from canopen.objectdictionary import datatypes as dt
 from rtctl.drivers.can.cia402 import codec as co
 from rtctl.drivers.can.cia402.units import gears, joint_scales
 from rtctl.drivers.sim.driver import MAX_SUBSTEPS
-from rtctl.emulators.bus import BusEmulator, check_fault_joints
+from rtctl.emulators.bus import BusEmulator, DriveRecord, check_fault_joints
 from rtctl.model.errors import ConfigError
 from rtctl.model.robot import MAX_ANGLE, MAX_TORQUE, Robot
 from rtctl.model.schema import param
@@ -106,9 +112,11 @@ from rtctl.model.schema import param
 TWO_PI = 2.0 * math.pi
 # new kinds at the end: their index is the code written to 0x2000
 FAULT_KINDS = ("drop_tpdo", "delay_tpdo", "stop_heartbeat", "emcy", "fault", "bus_off", "leave_operational",
-               "short_tpdo", "refuse_enable")
+               "short_tpdo", "refuse_enable", "jump")
 FAULT_CODES = {kind: i + 1 for i, kind in enumerate(FAULT_KINDS)}   # value written to 0x2000
 INJECT_INDEX, INJECT_PARAMETER_INDEX = 0x2000, 0x2001
+JUMP = 0.5                    # rad: a jump's default offset (0x2001 = 0, offset = 0)
+MAX_JUMP = 10.0               # rad: the largest offset (about 1.6e6 counts on arm A: well within 0x6064)
 
 
 @dataclass(frozen=True)
@@ -123,6 +131,8 @@ class InjectedFault:
     delay: float = param(0.0, doc="delay_tpdo: how late each TPDO is sent", unit="s", ge=0, le=1.0)
     code: int = param(co.EMCY_GENERIC, doc="emcy, fault: the EMCY error code (fault with 0: no EMCY, the "
                                            "statusword alone tells)", ge=0, le=0xFFFF)
+    offset: float = param(JUMP, doc="jump: how far the one TPDO's position is off (0: 0.5 rad)", unit="rad",
+                          ge=-MAX_JUMP, le=MAX_JUMP)
 
 
 @dataclass(frozen=True)
@@ -138,8 +148,8 @@ class EmulatorOptions:
                                           ge=1e-3, le=1e4)
     gear_efficiency: tuple[float, ...] = param((), doc="per drive, of its gear; empty: all 1", ge=0.01, le=1.0)
     abort_connection_option: int = param(2, doc="0x6007 at power-on: what a drive does when NMT stops it or "
-                                                "makes it pre-operational (0 nothing, 1 Fault, 2 Disable voltage, 3 Quick stop)",
-                                         choices=(0, 1, 2, 3))
+                                                "makes it pre-operational (0 nothing, 1 Fault, 2 Disable "
+                                                "voltage, 3 Quick stop)", choices=(0, 1, 2, 3))
     pad_tpdos: bool = param(False, doc="pad every TPDO to 8 bytes (CANopenNode and several drives do)")
     missing_objects: tuple[int, ...] = param((), doc="object indices the drives lack (an SDO abort 0x06020000), "
                                                      "e.g. [0x60C2]", ge=0x1000, le=0xFFFF)
@@ -165,6 +175,9 @@ SYNC_COUNT_INDEX = 0x2002                     # UNSIGNED64: SYNCs received (the 
 COMMUNICATION_AREA = range(0x1000, 0x2000)    # what NMT reset communication puts back to power-on values
 ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_NO_SUBINDEX = 0x0604_0041, 0x0604_0042, 0x0609_0011
 _EXPEDITED, _SIZE_INDICATED, _LAST, _CLIENT_ABORT = 0x02, 0x01, 0x01, 4
+# a sent frame's kind in a drive's record, by its COB-ID's function bits (a lookup: nothing built per frame)
+_SENT_KIND = {**{base: "tpdo" for base in co.TPDO_BASE}, co.EMCY_BASE: "emcy", co.SDO_TX_BASE: "sdo",
+              co.HEARTBEAT_BASE: "heartbeat"}
 
 
 def emulated_drive_eds() -> Path:
@@ -274,6 +287,8 @@ class Cia402Drive:
                  command_timeout_syncs: int, torque_gain: float = 1.0, abort_connection_option: int = 2,
                  pad_tpdos: bool = False, missing_objects: tuple[int, ...] = (),
                  interpolation_index: int | None = None):
+        # first: ``state`` is the record's (its transitions, the time in Operation enabled)
+        self.record = DriveRecord(co.SWITCH_ON_DISABLED, co.OPERATION_ENABLED)
         self.node = node
         self.scale = scale                # a rtctl.drivers.can.cia402.units.JointScale (counts, direction)
         self.torque_gain = torque_gain    # joint Nm per motor Nm: gear ratio x efficiency
@@ -312,7 +327,18 @@ class Cia402Drive:
         self.master_seen_at: float | None = None
         self.events: list[str] = []       # what happened, for tests and logs
         self.pending_bus_fault: tuple[str, float] | None = None   # for the emulator to carry out
+        self.jump = 0.0                   # rad: the next TPDO's position is off by this much (0: none)
+        self._q = 0.0                     # the joint angle sampled last, rad
         self._velocity_counts = 0
+
+    @property
+    def state(self) -> str:
+        """The CiA 402 power state; every change is noted in ``record``."""
+        return self.record.state
+
+    @state.setter
+    def state(self, new: str) -> None:
+        self.record.state = new
 
     # -- object dictionary ---------------------------------------------------------
     def _power_on_values(self, indices=None) -> None:
@@ -369,11 +395,13 @@ class Cia402Drive:
 
     def on_sync(self) -> None:
         """A SYNC heard (the emulator's own service): counted in 0x2002."""
+        self.record.received["sync"] += 1
         if self.nmt != co.STOPPED and self.has(SYNC_COUNT_INDEX):
             self._set(SYNC_COUNT_INDEX, 0, self.get(SYNC_COUNT_INDEX) + 1)
 
     # -- NMT ---------------------------------------------------------------------------
     def on_nmt(self, command: int) -> list:
+        self.record.received["nmt"] += 1
         self._note("nmt", command)
         self.master_seen_at = None        # the heartbeat consumer starts again with the next heartbeat
         if command == co.NMT_START:
@@ -411,6 +439,7 @@ class Cia402Drive:
     def on_sdo(self, can_id: int, data: bytes) -> list:
         """One SDO request, answered by canopen's SdoServer (expedited and segmented transfers); the
         frames it sends, then those of the download's effect (e.g. an injected fault's EMCY)."""
+        self.record.received["sdo"] += 1
         if self.nmt == co.STOPPED:
             return []
         data = bytes(data)
@@ -515,12 +544,17 @@ class Cia402Drive:
     # -- PDOs ------------------------------------------------------------------------------
     def on_rpdo(self, number: int, can_id: int, data: bytes) -> bool:
         """Take an RPDO: latched for the next SYNC (transmission type 0..240), or actuated
-        at once (254, 255); False if it does not fit its mapping."""
+        at once (254, 255); False if it does not fit its mapping.  One that asks for torque while
+        the drive is not in Operation enabled is counted in ``record.torque_while_disabled``."""
+        self.record.received["rpdo"] += 1
         if self.nmt != co.OPERATIONAL or not self._pdo_valid(co.RPDO_COMM + number):
             return False
         values = self._unpack(co.RPDO_MAP + number, bytes(data))
         if values is None:
             return False
+        torque = values.get((co.TARGET_TORQUE, 0))
+        if torque is not None and self.state != co.OPERATION_ENABLED and any(torque):
+            self.record.torque_while_disabled += 1
         cw = values.get((co.CONTROLWORD, 0))
         self._note("cw", self.get(co.CONTROLWORD) if cw is None else int.from_bytes(cw, "little"))
         self.latched = values
@@ -533,6 +567,7 @@ class Cia402Drive:
 
     def sample(self, q: float) -> None:
         """Take the joint's state at this SYNC into 0x6041/0x6064/0x606C/0x6077."""
+        self._q = q
         counts = self.scale.counts(q)
         prev = counts if self.prev_counts is None else self.prev_counts
         self.prev_counts = counts
@@ -546,9 +581,20 @@ class Cia402Drive:
         self._set(co.VELOCITY_ACTUAL, 0, _i32(round(units)))
 
     def tpdos(self) -> list:
-        """The synchronous TPDOs of this SYNC, from their mappings."""
+        """The synchronous TPDOs of this SYNC, from their mappings; with a ``jump`` pending, the
+        position in them is off by that much this once (0x6064 keeps the true one)."""
         if self.nmt != co.OPERATIONAL:
             return []
+        if not self.jump:
+            return self._tpdo_frames()
+        true, offset, self.jump = self.get(co.POSITION_ACTUAL), self.jump, 0.0
+        self._set(co.POSITION_ACTUAL, 0, _i32(self.scale.counts(self._q + offset)))
+        try:
+            return self._tpdo_frames()
+        finally:
+            self._set(co.POSITION_ACTUAL, 0, true)
+
+    def _tpdo_frames(self) -> list:
         out = []
         for i in range(4):
             cob = self.get(co.TPDO_COMM + i, 1)
@@ -642,6 +688,7 @@ class Cia402Drive:
 
     # -- heartbeat -------------------------------------------------------------------------
     def on_master_heartbeat(self, now: float) -> None:
+        self.record.received["heartbeat"] += 1
         self.master_seen_at = now
 
     def check_master(self, now: float) -> list:
@@ -676,6 +723,8 @@ class Cia402Drive:
             self.nmt = co.PRE_OPERATIONAL
             self._torque_off(co.SWITCH_ON_DISABLED)
             return [co.heartbeat(self.node, co.PRE_OPERATIONAL)]
+        elif kind == "jump":
+            self.jump = parameter_s or JUMP         # over SDO 0x2001 is mrad here, so parameter_s is rad
         else:
             self.pending_bus_fault = (kind, parameter_s)
         return []
@@ -762,6 +811,7 @@ class DriveEmulator(BusEmulator):
 
     thread_name = "cia402-emulator"
     Options = EmulatorOptions
+    protocol, fault_kinds, Fault = "cia402", FAULT_KINDS, InjectedFault
 
     def __init__(self, robot: Robot, period: float, drive_options, options: EmulatorOptions = EmulatorOptions(),
                  bus: can.BusABC | None = None):
@@ -809,6 +859,13 @@ class DriveEmulator(BusEmulator):
         bus = self.drive_options.bus
         return (f"{len(self.drives)} CiA 402 drives (nodes {', '.join(str(d.node) for d in self.drives)}) "
                 f"on {bus.get('interface')} {bus.get('channel') or ''}")
+
+    def drive_records(self) -> list:
+        return [(d.node, d.record) for d in self.drives]
+
+    def drive_extra(self, joint: int) -> dict:
+        d = self.drives[joint - 1]
+        return {"nmt": co.NMT_STATE_NAMES.get(d.nmt, str(d.nmt)), "bus_off": d.node in self._silent}
 
     # -- frames ------------------------------------------------------------------------
     def on_frame(self, msg: can.Message, now: float) -> None:
@@ -939,21 +996,22 @@ class DriveEmulator(BusEmulator):
     def _send(self, node: int, frames: list) -> None:
         if node in self._silent:
             return
+        sent = self.by_node[node].record.sent
         for cob_id, data in frames:
             try:
                 self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
                 self.counters["sent"] += 1
+                sent[_SENT_KIND.get(cob_id & 0x780, "other")] += 1
             except can.CanError:
                 self.counters["send_error"] += 1
 
     # -- faults ------------------------------------------------------------------------
     def inject(self, kind: str, joint: int = 1, duration: float = 0.0, delay: float = 0.0,
-               code: int = co.EMCY_GENERIC) -> None:
+               code: int = co.EMCY_GENERIC, offset: float = JUMP) -> None:
         """Inject a fault now on the drive of ``joint`` (from 1); thread-safe."""
         if kind not in FAULT_KINDS:
             raise ValueError(f"unknown fault {kind!r}; known: {', '.join(FAULT_KINDS)}")
-        with self._lock:
-            self._inject(InjectedFault(kind, joint, 0.0, duration, delay, code))
+        self.inject_fault(InjectedFault(kind, joint, 0.0, duration, delay, code, offset))
 
     def _inject(self, f: InjectedFault) -> None:
         d = self.drives[f.joint - 1]
@@ -974,7 +1032,7 @@ class DriveEmulator(BusEmulator):
             d.events.append(f"inject {f.kind}")
             self._send(d.node, frames)
         else:
-            self._send(d.node, d.inject(f.kind))
+            self._send(d.node, d.inject(f.kind, f.offset if f.kind == "jump" else 0.0))
 
     def _take_bus_fault(self, drive: Cia402Drive) -> None:
         """A fault commanded over SDO that the emulator, not the drive, carries out."""
@@ -996,7 +1054,8 @@ class DriveEmulator(BusEmulator):
 
 def inject_over_can(bus: can.BusABC, node: int, kind: str, parameter_s: float = 0.0) -> None:
     """Command a fault on an emulated drive in another process: SDO downloads to
-    0x2001 (parameter, ms) and 0x2000 (fault code).  The replies are not awaited."""
+    0x2001 (parameter, ms; for jump mrad) and 0x2000 (fault code).  ``parameter_s`` is s (for
+    jump rad, >= 0).  The replies are not awaited."""
     for cob_id, data in (co.sdo_download(node, INJECT_PARAMETER_INDEX, 0, int(parameter_s * 1000), 4),
                          co.sdo_download(node, INJECT_INDEX, 0, FAULT_CODES[kind], 1)):
         bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))

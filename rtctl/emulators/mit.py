@@ -26,7 +26,11 @@ Fault injection (``emulator.faults``, at a time of the plant, or
 :meth:`MitEmulator.inject`): ``stop_replying`` (the motor still acts on
 commands, so the safe stop can be checked), ``garbage_reply`` (a frame of
 the wrong length with the reply's CAN id instead of each reply), both for
-``duration`` seconds of plant time (0: for ever).
+``duration`` seconds of plant time (0: for ever).  From another process also
+through ``rtctl emulate --control`` (rtctl.tools.emulator_control), which
+reads each motor's record (:class:`rtctl.emulators.bus.DriveRecord`: frames
+received and sent per kind, motor mode entered and left, commands asking for
+torque while not in motor mode).
 
 When every motor has left motor mode after the arm moved (the master's safe
 stop), the arm goes back to its initial state and the schedule re-arms.
@@ -44,13 +48,14 @@ import numpy as np
 from rtctl.drivers.can.mit import codec as mit
 from rtctl.drivers.can.mit.master import joint_setup
 from rtctl.drivers.sim.driver import MAX_SUBSTEPS
-from rtctl.emulators.bus import BusEmulator, check_fault_joints
+from rtctl.emulators.bus import BusEmulator, DriveRecord, check_fault_joints
 from rtctl.model.errors import ConfigError
 from rtctl.model.robot import MAX_ANGLE, Robot
 from rtctl.model.schema import param
 
 TWO_PI = 2.0 * math.pi
 FAULT_KINDS = ("stop_replying", "garbage_reply")
+MOTOR_MODE, IDLE = "motor mode", "idle"      # a motor's power states in its record
 
 
 @dataclass(frozen=True)
@@ -82,7 +87,9 @@ class AkMotor:
 
     def __init__(self, motor_id: int, ranges: mit.Ranges, sign: float, offset: float, cpr: float):
         self.id, self.ranges, self.sign, self.offset, self.cpr = motor_id, ranges, sign, offset, cpr
-        self.motor_mode = False
+        self.record = DriveRecord(IDLE, MOTOR_MODE)   # ``motor_mode`` is its state
+        # 0 Nm is no torque code (the firmware truncates): a command asks for torque above one code
+        self.zero_torque = mit.quantum(2.0 * ranges.t_max, mit.T_BITS)
         self.command: mit.Command | None = None       # the last command, as decoded
         self.pending = False                          # commanded in the current set
         self.last_command_at = -math.inf              # wall clock
@@ -92,6 +99,19 @@ class AkMotor:
         self.v = 0.0
         self.torque = 0.0                             # motor-side torque acting now, Nm
         self.prev_q: float | None = None
+
+    @property
+    def motor_mode(self) -> bool:
+        """In motor mode (entered by its frame, left by exit motor mode); every change is noted in ``record``."""
+        return self.record.state == MOTOR_MODE
+
+    @motor_mode.setter
+    def motor_mode(self, on: bool) -> None:
+        self.record.state = MOTOR_MODE if on else IDLE
+
+    def asks_for_torque(self, c: mit.Command) -> bool:
+        """The command would put torque on the joint in motor mode (a gain, or a torque beyond one code)."""
+        return c.kp > 0.0 or c.kd > 0.0 or abs(c.t) > self.zero_torque
 
     def sample(self, q: float, period: float) -> None:
         """The encoder (robot's counts, rounded down) and its backward difference, motor side."""
@@ -127,6 +147,7 @@ class MitEmulator(BusEmulator):
 
     thread_name = "mit-emulator"
     Options = MitEmulatorOptions
+    protocol, fault_kinds, Fault = "mit", FAULT_KINDS, MitInjectedFault
 
     def __init__(self, robot: Robot, period: float, drive_options,
                  options: MitEmulatorOptions = MitEmulatorOptions(), bus: can.BusABC | None = None):
@@ -155,6 +176,9 @@ class MitEmulator(BusEmulator):
         return (f"{len(self.motors)} MIT-protocol motors (ids {', '.join(str(m.id) for m in self.motors)}) "
                 f"on {bus.get('interface')} {bus.get('channel') or ''}")
 
+    def drive_records(self) -> list:
+        return [(m.id, m.record) for m in self.motors]
+
     # -- frames ------------------------------------------------------------------------
     def on_frame(self, msg: can.Message, now: float) -> None:
         """One received base data frame; never raises for a frame's content."""
@@ -165,10 +189,14 @@ class MitEmulator(BusEmulator):
         try:
             kind = mit.special_kind(msg.arbitration_id, msg.data)
             if kind is not None:
+                motor.record.received[kind] += 1
                 self._on_special(motor, kind, now)
             else:
-                self._on_command(motor, mit.unpack_command(msg.arbitration_id, msg.data, motor.ranges), now)
+                command = mit.unpack_command(msg.arbitration_id, msg.data, motor.ranges)
+                motor.record.received["command"] += 1
+                self._on_command(motor, command, now)
         except mit.FrameError:
+            motor.record.received["malformed"] += 1
             self.counters["malformed"] += 1
 
     def _on_special(self, motor: AkMotor, kind: str, now: float) -> None:
@@ -198,6 +226,8 @@ class MitEmulator(BusEmulator):
         self.counters["command"] += 1
         if not motor.motor_mode:
             self.counters["not_in_motor_mode"] += 1   # a real AK motor ignores it
+            if motor.asks_for_torque(command):
+                motor.record.torque_while_disabled += 1
             return
         if motor.pending:                             # commanded again: the set was incomplete
             self.counters["early_step"] += 1
@@ -253,12 +283,14 @@ class MitEmulator(BusEmulator):
             del self._faults[motor.id]
             fault = None
         if fault is None:
-            self._send(motor.reply(self.master_id))
+            if self._send(motor.reply(self.master_id)):
+                motor.record.sent["reply"] += 1
         elif fault[0] == "stop_replying":
             self.counters["reply_dropped"] += 1
         else:
             cob_id, data = motor.reply(self.master_id)
-            self._send((cob_id, data[:3]))
+            if self._send((cob_id, data[:3])):
+                motor.record.sent["garbage"] += 1
             self.counters["garbage_sent"] += 1
 
     def periodic(self, now: float) -> None:
@@ -284,21 +316,23 @@ class MitEmulator(BusEmulator):
             m.prev_q = None
             m.torque = 0.0
 
-    def _send(self, frame: tuple[int, bytes]) -> None:
+    def _send(self, frame: tuple[int, bytes]) -> bool:
+        """Send one frame; False (counted) if the bus refused it."""
         cob_id, data = frame
         try:
             self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
             self.counters["sent"] += 1
+            return True
         except can.CanError:
             self.counters["send_error"] += 1
+            return False
 
     # -- faults ------------------------------------------------------------------------
     def inject(self, kind: str, joint: int = 1, duration: float = 0.0) -> None:
         """Inject a fault now on the motor of ``joint`` (from 1); thread-safe."""
         if kind not in FAULT_KINDS:
             raise ValueError(f"unknown fault {kind!r}; known: {', '.join(FAULT_KINDS)}")
-        with self._lock:
-            self._inject(MitInjectedFault(kind, joint, 0.0, duration))
+        self.inject_fault(MitInjectedFault(kind, joint, 0.0, duration))
 
     def _inject(self, f: MitInjectedFault) -> None:
         if not 1 <= f.joint <= len(self.motors):

@@ -3,6 +3,8 @@
 The drives' protocol follows the run file's ``driver.backend``; their own
 options (faults, rated torques, the arm's start) are the run file's
 ``emulator`` section, which the daemon leaves out (``rtctl keys emulator``).
+``--control PATH`` adds a Unix socket through which another process injects
+faults and reads what the drives received (rtctl.tools.emulator_control).
 """
 from __future__ import annotations
 
@@ -44,7 +46,22 @@ def build_emulator(path, overrides: list[str] = (), bus=None):
     return emulator_class(cfg.driver.name)(cfg.robot, cfg.loop.period, cfg.driver.params, options, bus)
 
 
-def serve(path, overrides: list[str], log) -> int:
-    """``rtctl emulate``: serve in this process until SIGTERM or SIGINT."""
+def serve(path, overrides: list[str], log, control: str | None = None) -> int:
+    """``rtctl emulate``: serve in this process until SIGTERM or SIGINT; with ``control``, also the
+    control socket at that path (rtctl.tools.emulator_control), removed at exit."""
     from rtctl.emulators.bus import serve_until_signalled
-    return serve_until_signalled(build_emulator(path, overrides), log)
+    emulator = build_emulator(path, overrides)
+    if control is None:
+        return serve_until_signalled(emulator, log)
+    from rtctl.tools.emulator_control import ControlServer
+    try:
+        server = ControlServer(control, emulator, log)
+    except BaseException:
+        emulator.stop()                          # its bus is open already
+        raise
+    with server:
+        code = serve_until_signalled(emulator, log, also=f"control socket {control}")
+    counts = server.counters()
+    log(f"control socket closed: {counts['answered']} answered, {counts['refused']} refused, "
+        f"{counts['dropped']} dropped")
+    return code

@@ -217,6 +217,8 @@ class CanServo(CyclicCanDriver):
         self._last_emcy = [-1] * n               # per joint, the last EMCY code (-1: none)
         self._emcy_noted = 0
         self._last_heartbeat = [math.inf] * n
+        self._operational = [False] * n          # per joint: a heartbeat has said Operational since NMT start
+        self._started_at = math.inf              # when NMT start was sent
         self._watch_heartbeats = False
         self._next_heartbeat = 0.0
         self._addressed = False                  # NMT sent: the drives get NMT stop at the end
@@ -249,7 +251,7 @@ class CanServo(CyclicCanDriver):
             for remote in nodes:
                 self.send(*co.nmt(co.NMT_START, remote.id))
                 self.events.append(f"node {remote.id}: NMT start")
-            self._started = True
+            self._started, self._started_at = True, time.monotonic()
         except BaseException:
             self.events.append("set-up failed: NMT stop to every drive")
             raise
@@ -381,6 +383,7 @@ class CanServo(CyclicCanDriver):
                 self.send(*co.nmt(co.NMT_STOP, node), quiet=True)
             self._addressed = False
         self._started = False
+        self._operational = [False] * self.n_joints
         self._watch_heartbeats = False
 
     # ================================================================ cyclic path
@@ -521,9 +524,20 @@ class CanServo(CyclicCanDriver):
             self._latch_fault(f"EMCY from node {node} (joint {i + 1}): {e}")
 
     def _on_heartbeat(self, i: int, node: int, state: int) -> None:
-        self._last_heartbeat[i] = time.monotonic()
-        if self._started and state != co.OPERATIONAL:
+        now = time.monotonic()
+        self._last_heartbeat[i] = now
+        if not self._started:
+            return
+        if state == co.OPERATIONAL:
+            self._operational[i] = True
+        elif self._operational[i]:
             self._latch_fault(f"node {node} (joint {i + 1}) left Operational: its heartbeat reports "
+                              f"{co.NMT_STATE_NAMES[state]}")
+        elif now - self._started_at > self.options.heartbeat_timeout:
+            # before its first Operational heartbeat, one sent before the drive took NMT start may still
+            # come in (queued in its controller, or on the way): only a drive that stays out is a fault
+            self._latch_fault(f"node {node} (joint {i + 1}) did not enter Operational within "
+                              f"{self.options.heartbeat_timeout:g} s of NMT start: its heartbeat reports "
                               f"{co.NMT_STATE_NAMES[state]}")
 
     # ================================================================ checks

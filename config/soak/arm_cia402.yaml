@@ -1,0 +1,60 @@
+# The robot PC's daemon (config/daemon.yaml) with CiA 402 drives on CAN: what a soak runs. The
+# drives are `rtctl emulate` of this file (its emulator section) on udp_multicast in an
+# interface-local IPv6 group, so nothing leaves the machine; rtctl soak gives the bus a port of its
+# own. On a rig, copy it and change the driver section for the real bus and drives.
+name: arm_cia402
+robot: ../robots/arm_a.yaml
+driver:
+  backend: can_servo
+  bus: {interface: udp_multicast, channel: "ff01::7279:6374:6c", port: 43117}
+  nodes: [1, 2]                 # shoulder, elbow
+  command_timing: on_arrival
+  # The loop waits this long for the drives' TPDOs after each SYNC. On a robot PC with its drives on
+  # a real bus it belongs inside the period; here the drives are a Python process on a shared 2-core
+  # VM, and with 2 ms three late cycles in a row came within seconds under a busy core even with the
+  # drives at SCHED_FIFO (docs/soak.md): 50 ms rides through the VM's pauses, at the cost of a tick
+  # held that long by a TPDO that never comes.
+  tpdo_deadline: 0.05           # s
+  tpdo_miss_limit: 2            # a lost or late TPDO is ridden through (the joint's reading is stale,
+                                # its command held); two in a row are a fault
+  heartbeat_ms: 20
+  heartbeat_timeout: 1.0        # s
+  master_heartbeat_ms: 20
+  drive_heartbeat_timeout_ms: 1000
+  disable_timeout: 1.0          # s
+emulator:
+  command_timeout: 0.25         # s: a drive zeroes its torque without commands (the VM's pauses)
+controller: ../controllers/dnbs_tuned.yaml
+trajectory: ../trajectories/paper.yaml
+loop:
+  period: 0.0025
+  duration: .inf
+  clock: realtime
+watchdogs:
+  max_command_gap: 0.25
+  overrun_threshold: 20
+  saturation_time: 0.5
+  saturation_action: fault
+  max_tracking_error: [0.2, 0.3]
+safe_stop:
+  on_fault: ss1
+  stop_timeout: 2.0
+motion:
+  start: hold
+  max_speed: [0.5, 1.0]
+  max_acceleration: [1.0, 2.0]
+  max_deceleration: [10.0, 20.0]
+realtime:
+  sched_fifo: true
+  priority: 80
+  mlockall: true
+  gc: freeze
+telemetry:
+  path: $STATE_DIRECTORY/telemetry-%Y%m%d-%H%M%S.mcap
+  chunk_rows: 400
+  rotate_bytes: 268435456
+  keep: 40
+status:
+  socket: $RUNTIME_DIRECTORY/status.sock
+commands:
+  socket: $RUNTIME_DIRECTORY/control.sock

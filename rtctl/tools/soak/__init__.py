@@ -1,0 +1,1 @@
+"""rtctl soak: a long run of the daemon against emulated drives, its measurements, invariants and report."""
