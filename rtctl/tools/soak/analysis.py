@@ -2,6 +2,7 @@
 judged (rtctl.tools.soak.invariants), the report written (rtctl.tools.soak.report).
 
 The invariants, in the report's order:
+  setup         the drives and the first daemon started (else the soak stops there, and says why);
   events        every event got its expected reaction within its deadline;
   unexpected    no daemon exit that no event made (a crash, a fault ending a run);
   start_retries starts that failed at set-up (exit 3) and were retried, as the unit retries them: at
@@ -40,7 +41,7 @@ def start_sampler(s, every: float) -> Sampler:
     return Sampler(s.daemon.pid, every).start()
 
 
-def analyse(s, plan, sampler, interrupted: bool, started_utc: str) -> dict:
+def analyse(s, plan, sampler, interrupted: bool, started_utc: str, setup_error: str | None = None) -> dict:
     """The soak's result dict (the shape rtctl.tools.soak.report writes)."""
     segments, wins, torque = [], [], []
     for seg in s.segments:
@@ -54,6 +55,7 @@ def analyse(s, plan, sampler, interrupted: bool, started_utc: str) -> dict:
     bounds["warmup_s"] = bounds.pop("warmup")
     allowed_retries = bounds.pop("start_retries")
     invariants = [
+        invariant("setup", setup_error is None, setup_error or "the drives and the daemon started"),
         check_events(s.events),
         _unexpected(s.unexpected),
         _start_retries(s.start_retries, allowed_retries),

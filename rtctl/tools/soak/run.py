@@ -39,6 +39,8 @@ from rtctl.tools.soak import analysis
 from rtctl.tools.soak.analysis import ENABLED_STATES
 from rtctl.tools.soak.campaign import OPERATOR, Campaign, Planned, describe, expected, load_campaign, schedule
 
+# run in the soak's own folder, as systemd runs the unit outside any checkout: `python -m` puts the working
+# directory first on sys.path, and a checkout's rtctl/ is not the installed package (its drivers/ beside it)
 RTCTL = [sys.executable, "-m", "rtctl"]
 POLL = 0.02                 # s between status queries while an expectation is awaited
 EXIT_HARDWARE = 3           # rtctl's exit code for hardware unavailable at set-up
@@ -65,7 +67,7 @@ class Soak:
     """The processes of one soak and what was seen of them."""
 
     def __init__(self, campaign: Campaign, base: Path, work: Path, log):
-        self.c, self.base, self.work, self.log = campaign, base, work, log
+        self.c, self.base, self.work, self.log = campaign, base.resolve(), work.resolve(), log
         self.state_dir, self.runtime_dir = work / "state", work / "runtime"
         for d in (self.state_dir, self.runtime_dir):
             d.mkdir(mode=0o750, parents=True, exist_ok=True)
@@ -114,7 +116,7 @@ class Soak:
             return
         cmd = [*RTCTL, "emulate", self.run_file, *_sets(self.overrides), "--control", self.emulator_path]
         err = open(self.work / "emulator.log", "ab")
-        self.drives = subprocess.Popen(cmd, stdout=err, stderr=err, env=self._env())
+        self.drives = subprocess.Popen(cmd, stdout=err, stderr=err, env=self._env(), cwd=self.work)
         self._drives_realtime()
         deadline = time.monotonic() + self.c.ready_timeout
         while time.monotonic() < deadline:
@@ -148,7 +150,7 @@ class Soak:
         out = open(self.work / f"daemon-{k}.log", "ab")
         before = set(os.listdir(self.state_dir))
         self.daemon = subprocess.Popen([*RTCTL, "run", self.run_file, "--realtime", *_sets(self.overrides)],
-                                       stdout=out, stderr=out, env=self._env())
+                                       stdout=out, stderr=out, env=self._env(), cwd=self.work)
         seg = Segment(k, self.daemon.pid, self.now())
         seg.files = sorted(before)          # replaced by the new files at its end
         self.segments.append(seg)
@@ -260,7 +262,7 @@ class Soak:
             record["observed"]["reply"] = reply.get("message", "")
             return not reply.get("ok")
         if e.do == "cpu_hog":
-            hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            hog = subprocess.Popen([sys.executable, "-c", "while True: pass"], cwd=self.work)
             self.hogs.append((hog, self.now() + (e.duration or 10.0)))
         elif e.do == "sigterm":
             self.daemon.send_signal(signal.SIGTERM)
@@ -411,7 +413,7 @@ def soak(path, out: Path, log=print, work: Path | None = None) -> dict:
     own_work = work is None
     work = Path(tempfile.mkdtemp(prefix="rtctl-soak-")) if own_work else work
     s = Soak(campaign, base, work, log)
-    interrupted = False
+    interrupted, setup_error = False, None
     started_utc = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     sampler = None
     try:
@@ -430,11 +432,14 @@ def soak(path, out: Path, log=print, work: Path | None = None) -> dict:
         _sleep_until(s, campaign.duration)
     except KeyboardInterrupt:
         interrupted = True
+    except RtctlError as exc:           # the drives or the first daemon would not start: reported, not raised
+        setup_error = str(exc)
+        log(f"the soak could not go on: {exc}")
     finally:
         s.stop_all()
         if sampler is not None:
             sampler.stop()
-    result = analysis.analyse(s, plan, sampler, interrupted, started_utc)
+    result = analysis.analyse(s, plan, sampler, interrupted, started_utc, setup_error)
     analysis.report(result, out)
     if own_work and result["ok"]:
         shutil.rmtree(work, ignore_errors=True)
