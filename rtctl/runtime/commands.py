@@ -118,7 +118,7 @@ def parse_request(line: bytes) -> dict:
     except UnicodeDecodeError:
         raise RtctlError("the request is not UTF-8 text") from None
     try:
-        value = json.loads(text, parse_constant=_no_constant, object_pairs_hook=_no_duplicates)
+        value = json.loads(text, parse_constant=no_constant, object_pairs_hook=no_duplicates)
     except (ValueError, RecursionError):
         raise RtctlError('the request is not JSON (one object on one line: {"command": ...})') from None
     if not isinstance(value, dict):
@@ -127,32 +127,34 @@ def parse_request(line: bytes) -> dict:
         raise RtctlError('the request has no "command"')
     command = value["command"]
     if not isinstance(command, str) or command not in KINDS:
-        raise RtctlError(f"unknown command {_shown(command)} (known: {', '.join(KINDS)})")
+        raise RtctlError(f"unknown command {shown(command)} (known: {', '.join(KINDS)})")
     required, optional = FIELDS.get(command, ()), OPTIONAL.get(command, ())
     for name in value:
         if name != "command" and name not in required + optional:
             takes = ", ".join(required + optional) or "no other field"
-            raise RtctlError(f"{command} takes no field {_shown(name)} (it takes: {takes})")
+            raise RtctlError(f"{command} takes no field {shown(name)} (it takes: {takes})")
     for name in required:
         if name not in value:
             raise RtctlError(f"{command} needs the field {name!r}")
     return value
 
 
-def _no_constant(name: str):
+# Strict JSON for a request line (also the emulator's control socket, rtctl/tools/emulator_control.py):
+# no NaN or Infinity, no key given twice, values shown cut short.
+def no_constant(name: str):
     raise RtctlError(f"the request holds {name}, which is no JSON number")
 
 
-def _no_duplicates(pairs: list) -> dict:
+def no_duplicates(pairs: list) -> dict:
     out = {}
     for key, value in pairs:
         if key in out:
-            raise RtctlError(f"the request names {_shown(key)} twice")
+            raise RtctlError(f"the request names {shown(key)} twice")
         out[key] = value
     return out
 
 
-def _shown(value, width: int = 40) -> str:
+def shown(value, width: int = 40) -> str:
     text = printable(repr(value))
     return text if len(text) <= width else text[:width - 3] + "..."
 
@@ -178,7 +180,7 @@ def check_pose(q, limits) -> list[float]:
         except OverflowError:             # an integer of 400 digits
             angle = math.inf
         if not math.isfinite(angle):
-            raise RtctlError(f"move: joint {i + 1}: {_shown(value)} is not a finite number of rad")
+            raise RtctlError(f"move: joint {i + 1}: {shown(value)} is not a finite number of rad")
         q_min, q_max = max(limits[i][0], -MAX_ANGLE), min(limits[i][1], MAX_ANGLE)
         if angle < q_min:
             raise RtctlError(f"joint {i + 1}: {_number(angle)} rad below q_min {_number(q_min)}")
@@ -553,7 +555,7 @@ def encode(reply: dict) -> bytes:
 def instance_socket(name: str) -> str:
     """The command socket of the systemd instance rtctl@NAME."""
     if not name or "/" in name or "\0" in name or name in (".", ".."):
-        raise RtctlError(f"{_shown(name)} is not a systemd instance name (rtctl@NAME); give --socket PATH "
+        raise RtctlError(f"{shown(name)} is not a systemd instance name (rtctl@NAME); give --socket PATH "
                          "for another socket")
     return INSTANCE_SOCKET.format(name)
 
@@ -562,7 +564,7 @@ def build_request(command: str, args: list[str]) -> dict:
     """The request for ``rtctl ctl ... COMMAND ARGS``; RtctlError for a bad command or arguments
     (exit 2: nothing is sent).  ``play`` reads its file here: the daemon reads no operator's file."""
     if command not in KINDS:
-        raise RtctlError(f"unknown command {_shown(command)} (known: {', '.join(KINDS)})")
+        raise RtctlError(f"unknown command {shown(command)} (known: {', '.join(KINDS)})")
     if command == "move":
         if not args:
             raise RtctlError("move needs one angle per joint, in rad: rtctl ctl NAME move Q1 Q2 ...")
@@ -572,7 +574,7 @@ def build_request(command: str, args: list[str]) -> dict:
             raise RtctlError("play needs one trajectory file: rtctl ctl NAME play TRAJECTORY.yaml")
         return {"command": "play", "trajectory": _read_trajectory(args[0]), "name": os.path.basename(args[0])}
     if args:
-        raise RtctlError(f"{command} takes no arguments, got {_shown(' '.join(args))}")
+        raise RtctlError(f"{command} takes no arguments, got {shown(' '.join(args))}")
     return {"command": command}
 
 
@@ -582,7 +584,7 @@ def _angle(i: int, text: str) -> float:
     except ValueError:
         value = math.nan
     if not math.isfinite(value):
-        raise RtctlError(f"move: joint {i + 1}: {_shown(text)} is not a finite number of rad")
+        raise RtctlError(f"move: joint {i + 1}: {shown(text)} is not a finite number of rad")
     return value
 
 

@@ -61,7 +61,7 @@ from dataclasses import dataclass, field, fields
 from rtctl import __version__
 from rtctl.model.errors import RtctlError
 from rtctl.model.schema import build, printable
-from rtctl.runtime.commands import MAX_REQUEST, peer_credentials
+from rtctl.runtime.commands import MAX_REQUEST, no_constant, no_duplicates, peer_credentials, shown
 from rtctl.runtime.jsonfile import json_safe
 from rtctl.runtime.unixsocket import ListeningSocket, check_timeout, connect, read_line
 
@@ -99,18 +99,18 @@ def parse_request(line: bytes) -> dict:
     except UnicodeDecodeError:
         raise RtctlError("the request is not UTF-8 text") from None
     try:
-        value = json.loads(text, parse_constant=_no_constant, object_pairs_hook=_no_duplicates)
+        value = json.loads(text, parse_constant=no_constant, object_pairs_hook=no_duplicates)
     except (ValueError, RecursionError):
         raise RtctlError('the request is not JSON (one object on one line: {"command": ...})') from None
     if not isinstance(value, dict):
         raise RtctlError('the request is not a JSON object ({"command": ...})')
     command = value.get("command")
     if not isinstance(command, str) or command not in COMMANDS:
-        shown = "no command" if "command" not in value else f"unknown command {_shown(command)}"
-        raise RtctlError(f"{shown} (known: {', '.join(COMMANDS)})")
+        what = "no command" if "command" not in value else f"unknown command {shown(command)}"
+        raise RtctlError(f"{what} (known: {', '.join(COMMANDS)})")
     if command != "inject" and len(value) > 1:
         extra = next(k for k in value if k != "command")
-        raise RtctlError(f"{command} takes no field {_shown(extra)}")
+        raise RtctlError(f"{command} takes no field {shown(extra)}")
     return value
 
 
@@ -122,7 +122,7 @@ def build_fault(emulator, request: dict):
     given = {k: v for k, v in request.items() if k != "command"}
     for name in given:
         if name not in takes:
-            raise RtctlError(f"inject takes no field {_shown(name)} (a {emulator.protocol} fault takes: "
+            raise RtctlError(f"inject takes no field {shown(name)} (a {emulator.protocol} fault takes: "
                              f"{', '.join(takes)}; it acts now)")
     for name in ("kind", "joint"):
         if name not in given:
@@ -137,24 +137,6 @@ def refusal(error: str) -> dict:
 def encode(reply: dict) -> bytes:
     """A reply as sent: strict JSON (NaN as null) on one line."""
     return json.dumps(json_safe(reply), allow_nan=False).encode() + b"\n"
-
-
-def _no_constant(name: str):
-    raise RtctlError(f"the request holds {name}, which is no JSON number")
-
-
-def _no_duplicates(pairs: list) -> dict:
-    out = {}
-    for key, value in pairs:
-        if key in out:
-            raise RtctlError(f"the request names {_shown(key)} twice")
-        out[key] = value
-    return out
-
-
-def _shown(value, width: int = 40) -> str:
-    text = printable(repr(value))
-    return text if len(text) <= width else text[:width - 3] + "..."
 
 
 def peer_allowed(uid: int) -> bool:
