@@ -194,8 +194,8 @@ def play_name(name) -> str:
     """The client's file name as messages show it: its last part, printable, at most 80 characters."""
     if not isinstance(name, str) or not name:
         return "play"
-    shown = os.path.basename(printable(name)) or "play"
-    return shown if len(shown) <= 80 else shown[:77] + "..."
+    base = os.path.basename(printable(name)) or "play"
+    return base if len(base) <= 80 else base[:77] + "..."
 
 
 def build_play(text, name: str, n_joints: int, period: float):
