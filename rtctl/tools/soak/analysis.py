@@ -79,6 +79,9 @@ def _segment(s, seg) -> tuple[dict, list[dict], list[str]]:
          "ended_s": None if seg.ended_s is None else round(seg.ended_s, 3), "exit_code": seg.exit_code,
          "killed": seg.killed, "files": seg.files, "rows": 0, "lost_rows": None, "lost_allowed": 0,
          "contiguous": False}
+    if seg.setup_failed:            # a start retried: no tick ran, so there is no run to check
+        d.update(contiguous=True, lost_rows=0, detail="set-up failed before the first tick (exit 3): retried")
+        return d, [], []
     if not seg.files:
         d["detail"] = "no recording"
         return d, [], []

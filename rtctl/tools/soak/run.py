@@ -60,6 +60,7 @@ class Segment:
     exit_code: int | None = None
     last_ticks: int = 0             # the tick count last seen on the status socket
     killed: bool = False
+    setup_failed: bool = False      # exit 3 before its first tick: the unit's retry, not a run
     files: list[str] = field(default_factory=list)
 
 
@@ -158,7 +159,8 @@ class Soak:
         while time.monotonic() < deadline:
             if self.daemon.poll() is not None:
                 self._ended(seg)
-                if self.daemon.returncode == EXIT_HARDWARE and retries:
+                seg.setup_failed = self.daemon.returncode == EXIT_HARDWARE and seg.last_ticks == 0
+                if seg.setup_failed and retries:
                     # the unit restarts on exit 3 (hardware unavailable at set-up), as here; noted all the same
                     self.start_retries.append({"segment": k, "at_s": round(self.now(), 3),
                                                "detail": _last_error(self.work / f"daemon-{k}.log")})
@@ -167,7 +169,7 @@ class Soak:
                 raise RtctlError(f"the daemon exited ({self.daemon.returncode}) while starting; see "
                                  f"{self.work / f'daemon-{k}.log'}")
             status = self.status()
-            if status is not None:
+            if status is not None and status["ticks"] > 0:     # the drives enabled and the loop ticking
                 seg.ready_s = self.now()
                 return seg
             time.sleep(0.05)
