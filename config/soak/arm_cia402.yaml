@@ -9,14 +9,14 @@ driver:
   bus: {interface: udp_multicast, channel: "ff01::7279:6374:6c", port: 43117}
   nodes: [1, 2]                 # shoulder, elbow
   command_timing: on_arrival
-  # The loop waits this long for the drives' TPDOs after each SYNC. On a robot PC with its drives on
-  # a real bus it belongs inside the period; here the drives are a Python process on a shared 2-core
-  # VM, and with 2 ms three late cycles in a row came within seconds under a busy core even with the
-  # drives at SCHED_FIFO (docs/soak.md): 50 ms rides through the VM's pauses, at the cost of a tick
-  # held that long by a TPDO that never comes.
-  tpdo_deadline: 0.05           # s
-  tpdo_miss_limit: 2            # a lost or late TPDO is ridden through (the joint's reading is stale,
-                                # its command held); two in a row are a fault
+  # The loop waits this long for the drives' TPDOs after each SYNC, inside its tick: within the
+  # period, so a TPDO that never comes costs no overrun. The drives here are a Python process on a
+  # shared 2-core VM that stalls 10-30 ms now and then (docs/soak.md): four late cycles in a row
+  # came under a busy core even with the drives at SCHED_FIFO, so a joint rides through up to 20
+  # (50 ms, its reading stale and its command held, watchdogs.stale_ticks the same) before it faults.
+  # On a robot PC with real drives, a few cycles are enough.
+  tpdo_deadline: 0.002          # s
+  tpdo_miss_limit: 20
   heartbeat_ms: 20
   heartbeat_timeout: 1.0        # s
   master_heartbeat_ms: 20
@@ -36,6 +36,7 @@ watchdogs:
   saturation_time: 0.5
   saturation_action: fault
   max_tracking_error: [0.2, 0.3]
+  stale_ticks: 20               # as driver.tpdo_miss_limit: the VM's stalls are ridden through
 safe_stop:
   on_fault: ss1
   stop_timeout: 2.0

@@ -11,8 +11,11 @@ driver:
   p_max: [1.5, 4.0]             # rad
   v_max: [2.0, 6.0]             # rad/s
   t_max: [150.0, 15.0]          # Nm
-  reply_deadline: 0.25          # s: generous, the motors are a process sharing 2 cores
-  miss_limit: 1
+  # within the period, so a reply that never comes costs no overrun; the motors are a Python process
+  # on a shared 2-core VM that stalls 10-30 ms now and then, so a joint rides through 20 missed
+  # replies (50 ms, its reading stale, watchdogs.stale_ticks the same) before it faults (docs/soak.md)
+  reply_deadline: 0.002         # s
+  miss_limit: 20
 emulator:
   command_timeout: 0.5          # s: a motor zeroes its torque without commands (the VM's pauses)
 controller: ../controllers/dnbs_tuned.yaml
@@ -27,6 +30,7 @@ watchdogs:
   saturation_time: 0.5
   saturation_action: fault
   max_tracking_error: [0.2, 0.3]
+  stale_ticks: 20               # as driver.miss_limit: the VM's stalls are ridden through
 safe_stop:
   on_fault: ss1
   stop_timeout: 2.0

@@ -123,13 +123,12 @@ class CyclicCanDriver(Driver):
             self._dispatch(msg, late=True)
 
     def collect(self, deadline: float) -> bool:
-        """Handle frames until the cycle is complete or ``deadline`` (monotonic) passes; True if complete."""
+        """Handle frames until the cycle is complete or ``deadline`` (monotonic) passes; True if complete.
+        Frames already received count even when the deadline has passed by the time we look (the MIT
+        master looks for a tick's replies a period after its commands went out)."""
         bus = self.bus
         while not self._complete():
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                break
-            msg = bus.recv(remaining)
+            msg = bus.recv(max(0.0, deadline - time.monotonic()))
             if msg is None:
                 break
             self._dispatch(msg, late=False)
