@@ -195,6 +195,27 @@ def test_consecutive_runs_against_one_emulator_start_alike():
     np.testing.assert_array_equal(rms(first), rms(second))
 
 
+def per_kind(counters, prefix: str) -> dict:
+    return {k[len(prefix):]: n for k, n in counters.items() if k.startswith(prefix)}
+
+
+def test_the_drives_received_every_frame_the_master_sent_counted_per_kind():
+    """What a soak's invariant frames checks (docs/soak.md): the master's sent_* in the run's summary and the
+    emulator's received_* by the same names, the SDO set-up included, equal once every drive is stopped."""
+    summary, _, emulator = can_run(duration=0.2)
+    sent = per_kind(summary["driver_counters"], "sent_")
+    assert set(sent) == {"nmt", "sdo", "sync", "rpdo1", "heartbeat"}
+    assert per_kind(emulator.counters, "received_") == sent
+
+
+def test_a_frame_that_fails_to_send_counts_as_send_failed_not_as_sent():
+    with enabled_drives() as (driver, _):
+        sent = per_kind(driver.counters, "sent_")
+        driver.bus.shutdown()
+        assert not driver.send(*co.sync(), quiet=True)
+        assert per_kind(driver.counters, "sent_") == sent and driver.counters["send_failed"] == 1
+
+
 def test_the_units_follow_direction_and_zero_offset():
     """Drives mounted the other way round, with their encoders' zero elsewhere: the same run."""
     plain, _, _ = can_run(duration=0.3)
@@ -343,6 +364,71 @@ def test_a_drive_faults_on_its_own_when_the_master_falls_silent():
     finally:
         driver.close()
         emulator.stop()
+
+
+# ====================================================================== bus-off and back
+@contextlib.contextmanager
+def back_from_bus_off(*overrides):
+    """can_virtual.yaml's drives, node 1 gone bus-off under a running master and back (the emulator's
+    default time off the bus), the master cycling meanwhile until it has heard the drive's EMCY 0x8140,
+    then closed: yields (that master, the emulator still serving, the run's ``--set``s)."""
+    sets = [f"driver.bus.channel={channel()}", *overrides]
+    cfg = load_run(CAN_VIRTUAL, sets)
+    emulator = build_emulator(CAN_VIRTUAL, sets).start()
+    first = CanServo(cfg.robot, T, cfg.driver.params)
+    try:
+        first.open()
+        first.enable()
+        emulator.inject("bus_off", joint=1)
+        meas, deadline = Measurement(first.n_joints), time.monotonic() + 30.0
+        while not first.counters["emcy_0x8140"] and time.monotonic() < deadline:
+            first.read(meas)
+            first.write(np.zeros(first.n_joints))
+        first.close()
+        yield first, emulator, sets
+    finally:
+        first.close()
+        emulator.stop()
+
+
+def a_new_master(sets, *overrides) -> CanServo:
+    cfg = load_run(CAN_VIRTUAL, [*sets, *overrides])
+    return CanServo(cfg.robot, T, cfg.driver.params)
+
+
+def test_a_master_keeps_the_bus_off_it_latched_first_when_the_drive_comes_back():
+    with back_from_bus_off() as (first, emulator, _):
+        assert first.fault.startswith("CAN bus-off")
+        assert any(e.startswith("EMCY from node 1 (joint 1): EMCY code 0x8140") and e.endswith(": warn")
+                   for e in first.events)
+        assert emulator.drives[0].state == co.FAULT and emulator.drives[0].node not in emulator._silent
+
+
+def test_a_drive_back_from_bus_off_is_in_fault_and_not_enabled_without_fault_reset():
+    with back_from_bus_off() as (_, emulator, sets):
+        driver = a_new_master(sets)
+        try:
+            driver.open()
+            with pytest.raises(DriverError, match=r"node 1 \(joint 1\) is in Fault; set driver.fault_reset: true"):
+                driver.enable()
+        finally:
+            driver.close()
+
+
+def test_a_new_set_up_with_fault_reset_brings_a_drive_back_from_bus_off_up_again():
+    """What a restart of the daemon does (a new process: NMT, SDO set-up, enable), with no new drives."""
+    with back_from_bus_off() as (_, emulator, sets):
+        driver = a_new_master(sets, "driver.fault_reset=true")
+        try:
+            driver.open()
+            driver.enable()
+            meas = Measurement(driver.n_joints)
+            driver.read(meas)
+            assert driver.fault is None and driver._complete()
+            assert [d.state for d in emulator.drives] == [co.OPERATION_ENABLED] * 2
+            assert "fault reset" in emulator.drives[0].events
+        finally:
+            driver.close()
 
 
 # ====================================================================== frames that do not fit

@@ -409,21 +409,80 @@ def test_a_fault_is_left_only_by_a_fault_reset(rig):
     assert co.drive_state(sync_tpdo1(client)[0]) == co.SWITCH_ON_DISABLED
 
 
-def test_bus_off_sends_an_error_frame_then_silence(rig):
-    emulator, client = rig
-    map_and_start(client, 1)
-    map_and_start(client, 2)
-    emulator.inject("bus_off", joint=1)
+def expect_error_frame(client: Client) -> None:
     deadline = time.monotonic() + 2
     while True:
         msg = client.bus.recv(deadline - time.monotonic())
         assert msg is not None
         if msg.is_error_frame:
-            break
+            return
+
+
+def test_bus_off_sends_an_error_frame_then_silence_for_its_duration(rig):
+    emulator, client = rig
+    map_and_start(client, 1)
+    map_and_start(client, 2)
+    emulator.inject("bus_off", joint=1, duration=60.0)
+    expect_error_frame(client)
     client.send(co.sync())
     client.expect(0x182)                                           # the other drive still answers
     with pytest.raises(AssertionError):
         client.expect(0x181, timeout=0.2)
+    client.send(co.sdo_upload(1, co.STATUSWORD, 0))                # it hears nothing either
+    with pytest.raises(AssertionError):
+        client.expect(0x581, timeout=0.2)
+    assert emulator.record()["drives"][0]["bus_off"] is True
+
+
+def test_a_drive_back_from_bus_off_has_reset_its_communication_and_is_still_in_fault(rig):
+    """Without a duration it is back after the default restart time: boot-up, EMCY 0x8140, Pre-operational
+    with the power-on PDOs and heartbeat, its power stage in Fault (a fault reset leaves it)."""
+    emulator, client = rig
+    map_and_start(client, 1)
+    enable(client, 1)
+    emulator.inject("bus_off", joint=1)
+    expect_error_frame(client)
+    assert client.expect(0x701) == bytes((co.BOOT_UP,))
+    emcy = co.parse_emcy(0x081, client.expect(0x081))
+    assert (emcy.code, emcy.register) == (0x8140, 0x11)         # recovered from bus-off; generic + communication
+    drive = emulator.drives[0]
+    assert drive.nmt == co.PRE_OPERATIONAL and drive.state == co.FAULT
+    assert drive.get(co.TPDO_MAP, 0) == 0 and drive.get(co.RPDO_MAP, 0) == 0     # the EDS's mappings, not ours
+    assert drive.get(co.PRODUCER_HEARTBEAT) == 0 and drive.get(co.CONSUMER_HEARTBEAT, 1) == 0
+    assert int.from_bytes(client.sdo(co.sdo_upload(1, co.ERROR_CODE, 0)).data, "little") == 0x8140
+    statusword = int.from_bytes(client.sdo(co.sdo_upload(1, co.STATUSWORD, 0)).data, "little")
+    assert co.drive_state(statusword) == co.FAULT
+    assert emulator.record()["drives"][0]["bus_off"] is False
+
+
+def test_a_bus_off_commanded_over_sdo_lasts_its_parameter(rig):
+    emulator, client = rig
+    inject_over_can(client.bus, 1, "bus_off", 0.05)
+    expect_error_frame(client)
+    assert client.expect(0x701) == bytes((co.BOOT_UP,))
+    assert emulator.drives[0].events[-2:] == ["bus-off", "recovered from bus-off"]
+
+
+def test_delayed_tpdos_come_late_and_all_of_them_while_the_drive_goes_on_answering(rig):
+    """A delay holds no thread: each SYNC's TPDOs queue and leave when due, the other drive's and the SDO
+    server's answers do not wait for them, and once the delay's duration is over the TPDOs are prompt again."""
+    emulator, client = rig
+    map_and_start(client, 1)
+    map_and_start(client, 2)
+    emulator.inject("delay_tpdo", joint=1, duration=2.5 * emulator.period, delay=0.3)   # the next 2 SYNCs
+    for _ in range(4):
+        client.send(co.sync())
+        client.expect(0x182)                                       # the other drive answers at once
+    assert client.sdo(co.sdo_upload(1, co.STATUSWORD, 0)).kind == "upload"     # and so does its SDO server
+    late = Counter()
+    deadline = time.monotonic() + 3.0
+    while sum(late.values()) < 4 and time.monotonic() < deadline:
+        msg = client.bus.recv(0.1)
+        if msg is not None and msg.arbitration_id in (0x181, 0x281):
+            late[msg.arbitration_id] += 1
+    assert late == {0x181: 2, 0x281: 2}                            # the 2 delayed SYNCs' TPDOs: none lost
+    client.send(co.sync())
+    client.expect(0x181, timeout=0.2)                              # the delay is over: prompt again
 
 
 def test_a_scheduled_fault_happens_at_its_time(tmp_path):

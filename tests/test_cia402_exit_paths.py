@@ -169,8 +169,9 @@ def test_a_fault_in_the_run_leaves_every_drive_disabled_by_its_controlwords():
 
 
 def test_a_drive_gone_bus_off_in_the_run_is_named_as_unconfirmed_and_the_other_disabled():
-    summary, driver, emulator = can_run(NO_ACTION, "emulator.faults=[{kind: bus_off, joint: 1, at: 0.02}]",
-                                        duration=0.5)
+    # off the bus for the rest of the test (without a duration it would be back after 0.1 s)
+    summary, driver, emulator = can_run(NO_ACTION, "emulator.faults=[{kind: bus_off, joint: 1, at: 0.02, "
+                                                   "duration: 60}]", duration=0.5)
     print(table_row("run: node 1 bus-off, STO", emulator))
     assert "CAN bus-off" in summary["faults"][0]["detail"]
     gone, other = emulator.drives

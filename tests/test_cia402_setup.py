@@ -1,18 +1,22 @@
 """can_servo's set-up against drives it was not written with: gears, the drive's own torque limits,
-the cycle objects and the quick stop option (issue 12, items 1, 2 and 7)."""
+the cycle objects and the quick stop option (issue 12, items 1, 2 and 7); stale SDO replies."""
 from __future__ import annotations
 
+import threading
+
+import can
 import numpy as np
 import pytest
 
 from rtctl.drivers.base import Measurement
 from rtctl.drivers.can.cia402 import codec as co
+from rtctl.drivers.can.cia402.master import CanServo
 from rtctl.model.errors import ConfigError, DriverError
 from rtctl.runtime import runner
 from rtctl.runtime.config import load_run
 from rtctl.tools.emulate import build_emulator
 
-from test_can_servo import CAN_GEARED, CAN_VIRTUAL, QUANTIZATION_RTOL, can_run, direct_run, enabled_drives, rms
+from test_can_servo import CAN_GEARED, CAN_VIRTUAL, QUANTIZATION_RTOL, can_run, channel, direct_run, enabled_drives, rms
 
 
 def one_cycle(driver, tau) -> Measurement:
@@ -107,7 +111,7 @@ def test_a_drive_without_0x6072_is_noted_and_limited_by_the_int16_range_of_0x607
     and goes on; the joint's limit is the robot's, which the int16 range reaches."""
     summary, driver, _ = can_run("driver.eds=[]", "emulator.missing_objects=[0x6072]", duration=0.05)
     assert summary["faults"] == []
-    assert (f"can_servo: node 1: no 0x6072:00 (max torque: the drive's own torque limit is not known to the "
+    assert ("can_servo: node 1: no 0x6072:00 (max torque: the drive's own torque limit is not known to the "
             "master): Code 0x06020000, Object does not exist") in driver.events
     np.testing.assert_array_equal(driver.torque_limit, [150.0, 15.0])
 
@@ -175,3 +179,67 @@ def test_the_quick_stop_option_is_written_when_the_config_sets_it():
 def test_a_quick_stop_option_the_drive_lacks_is_a_set_up_error():
     with pytest.raises(DriverError, match=r"node 1: SDO write 0x605A 'Quick stop option code' = 5: Code 0x06020000"):
         can_run("driver.quick_stop_option=5", "emulator.missing_objects=[0x605A]", duration=0.05)
+
+
+# ====================================================================== stale SDO replies
+def send(bus: can.BusABC, frame) -> None:
+    cob_id, data = frame
+    bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+
+
+def next_request(spy: can.BusABC, node: int, timeout: float = 30.0) -> bytes:
+    """The master's next SDO request to ``node``, as the bus carried it."""
+    while True:
+        msg = spy.recv(timeout)
+        assert msg is not None, "the master sent no SDO request"
+        if msg.arbitration_id == co.SDO_RX_BASE + node:
+            return bytes(msg.data)
+
+
+# while the master waits for its 0x6040 write, besides the drive's late answer to 0x1000: nothing, or an abort
+# of another object (canopen took the first for the write's reply: "Unexpected response 0x43"; the second for
+# the write's abort)
+ALSO_STALE = {"nothing else": [], "an abort of 0x6060": [co.sdo_abort(1, co.MODES_OF_OPERATION, 0, co.ABORT_STATE)]}
+
+
+@pytest.mark.parametrize("also", ALSO_STALE.values(), ids=ALSO_STALE.keys())
+def test_a_late_sdo_reply_is_not_taken_for_the_answer_to_the_next_request(also):
+    """The soak's "Unexpected response 0x43": a drive answers late (its thread held here), so replies to
+    earlier requests come while the next one waits.  A stale reply is sent on node 1's SDO tx id before
+    the drive answers: an upload reply of 0x1000, the late answer of an earlier session.  The master's
+    first request (0x1000) takes it, as it answers that request; the drive's own answer to 0x1000 (and
+    ``also``) then come while the master waits for its 0x6040 write: they are dropped, the write takes
+    its own reply, and the set-up and enable succeed."""
+    sets = [f"driver.bus.channel={channel()}", "driver.sdo_timeout=30"]      # no time-out in a VM stall
+    cfg = load_run(CAN_VIRTUAL, sets)
+    emulator = build_emulator(CAN_VIRTUAL, sets).start()
+    spy = can.Bus(interface="virtual", channel=cfg.driver.params.bus["channel"])
+    driver = CanServo(cfg.robot, cfg.loop.period, cfg.driver.params)
+    failed = []
+
+    def open_and_enable():
+        try:
+            driver.open()
+            driver.enable()
+        except Exception as exc:      # noqa: BLE001 -- reported by the test thread
+            failed.append(exc)
+    master = threading.Thread(target=open_and_enable)
+    try:
+        with emulator._lock:                                         # the drives hear nothing meanwhile
+            master.start()
+            assert next_request(spy, 1)[:4] == co.sdo_upload(1, co.DEVICE_TYPE, 0)[1][:4]
+            device = emulator.drives[0].get(co.DEVICE_TYPE).to_bytes(4, "little")
+            send(spy, co.sdo_upload_reply(1, co.DEVICE_TYPE, 0, device))
+            assert next_request(spy, 1)[:4] == co.sdo_download(1, co.CONTROLWORD, 0, 0, 2)[1][:4]
+            for frame in also:
+                send(spy, frame)
+        master.join(60.0)
+        assert failed == [] and driver.state == "enabled"
+        stale = f"{1 + len(also)} stale SDO repl{'y' if not also else 'ies'} dropped"
+        assert f"can_servo: node 1: SDO set-up: {stale} (the last 0x43 for 0x1000:00)" in driver.events
+        assert emulator.drives[0].get(co.MODES_OF_OPERATION_DISPLAY) == co.CYCLIC_SYNC_TORQUE
+    finally:
+        master.join(60.0)
+        driver.close()
+        spy.shutdown()
+        emulator.stop()

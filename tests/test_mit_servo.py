@@ -190,6 +190,15 @@ def test_direction_and_zero_offset_map_motor_positions_to_joint_angles():
 
 
 # ====================================================================== faults
+def test_the_motors_received_every_frame_the_master_sent_counted_per_kind():
+    """What a soak's invariant frames checks (docs/soak.md): the master's sent_* in the run's summary and the
+    emulator's received_* by the same names (a special frame by its payload), equal once motor mode is off."""
+    summary, _, emulator, _ = mit_run(duration=0.2)
+    sent = {k[5:]: n for k, n in summary["driver_counters"].items() if k.startswith("sent_")}
+    assert set(sent) == {"enter", "command", "exit"}       # enter repeated until a motor answers: >= 1 each
+    assert {k[9:]: n for k, n in emulator.counters.items() if k.startswith("received_")} == sent
+
+
 def test_a_silent_motor_faults_and_the_safe_stop_sends_zero_torque_then_exit():
     summary, driver, emulator, _ = mit_run("driver.reply_deadline=0.15", "driver.miss_limit=3",
                                            "emulator.faults=[{kind: stop_replying, joint: 2, at: 0.1}]",

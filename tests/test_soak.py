@@ -99,6 +99,22 @@ def test_a_bus_that_would_leave_the_machine_is_refused(tmp_path):
         soak(path, tmp_path / "out", log=lambda line: None)
 
 
+def test_fault_injection_on_a_bus_that_may_reach_real_drives_is_refused_before_anything_starts(tmp_path):
+    from rtctl.tools.soak.run import soak
+    path = campaign_file(tmp_path, """
+        name: t
+        run: RUN
+        duration: 10
+        overrides: ["driver.bus.interface=socketcan", "driver.bus.channel=can0"]
+        events: [{do: emcy, at: 1, joint: 1}]
+    """)
+    result = soak(path, tmp_path / "out", log=lambda line: None)
+    setup = result["invariants"][0]
+    assert not result["ok"] and setup["name"] == "setup"
+    assert setup["detail"].startswith("driver.bus: socketcan can0: a campaign with drives: emulate injects faults")
+    assert result["segments"] == []
+
+
 # ------------------------------------------------------------------------------------------ end to end
 
 def run_soak(tmp_path: Path, campaign: Path, env: dict | None = None) -> tuple[subprocess.CompletedProcess, dict]:
@@ -132,6 +148,9 @@ def test_a_wrong_expected_outcome_fails_the_soak_and_names_the_event(tmp_path):
     by_name = {i["name"]: i for i in report["invariants"]}
     assert not by_name["events"]["ok"]
     assert by_name["segments"]["ok"] and by_name["torque_off"]["ok"] and by_name["drives"]["ok"], report
+    # both processes exited with a summary: every frame each sent, the drives received, per kind
+    assert by_name["frames"]["ok"] and by_name["frames"]["figures"]["compared"] == [0, 1], by_name["frames"]
+    assert set(by_name["frames"]["figures"]["kinds"]) == {"nmt", "sdo", "sync", "rpdo1", "heartbeat"}
     assert [e["ok"] for e in report["events"]] == [True, False, True]
     assert len(report["segments"]) == 2 and report["segments"][0]["exit_code"] == 1
 
@@ -144,6 +163,9 @@ def test_the_mit_campaign_passes(tmp_path):
     assert [e["kind"] for e in report["events"] if e["ok"]] == ["start", "hold", "stop_replying", "restart", "start",
                                                                 "sigkill"]
     assert "**PASS**" in (tmp_path / "report" / "report.md").read_text()
+    frames = next(i for i in report["invariants"] if i["name"] == "frames")["figures"]
+    assert frames["compared"] == [0, 2]
+    assert frames["not_compared"] == [{"segment": 1, "reason": "SIGKILLed: no summary"}]
 
 
 def sabotaged_env(tmp_path: Path, code: str) -> dict:
@@ -184,3 +206,25 @@ def test_a_daemon_that_skips_the_stop_fails_the_torque_off_invariant(tmp_path):
     # the daemon's own rows show the torque still applied in state fault
     assert not by_name["torque_off"]["ok"] and "rows with torque in state stopped/fault" in \
         by_name["torque_off"]["detail"]
+
+
+def test_a_daemon_that_sends_a_frame_it_does_not_count_fails_the_frames_invariant(tmp_path):
+    uncounted = """
+        import can
+        import rtctl.drivers.can.cia402.master as m
+        from rtctl.drivers.can.cia402 import codec as co
+        teardown = m.CanServo._teardown
+        def teardown_and_one_more(self):
+            if self.bus is not None and self._addressed:     # one heartbeat more, past the master's counters
+                can_id, data = co.heartbeat(self.options.master_node, co.OPERATIONAL)
+                self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            teardown(self)
+        m.CanServo._teardown = teardown_and_one_more
+    """
+    done, report = run_soak(tmp_path, campaign_file(tmp_path, SHORT.format(state="fault")),
+                            sabotaged_env(tmp_path, uncounted))
+    assert done.returncode == 1
+    frames = next(i for i in report["invariants"] if i["name"] == "frames")
+    assert not frames["ok"] and frames["detail"].startswith("segment 0: heartbeat: the daemon sent "), frames
+    sent, received = (frames["figures"]["mismatches"][0][k] for k in ("sent", "received"))
+    assert received == sent + 1

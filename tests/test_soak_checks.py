@@ -19,10 +19,13 @@ from rtctl.runtime.states import HOLD, RUN
 from rtctl.runtime.telemetry import TelemetryWriter, columns_for
 from rtctl.tools.soak.invariants import (
     check_events,
+    check_frames,
     check_growth,
     check_segments,
     check_stability,
     first_failure,
+    frame_counts,
+    frame_delta,
 )
 from rtctl.tools.soak.procstats import Sampler, sample
 from rtctl.tools.soak.report import write_report
@@ -267,6 +270,63 @@ def test_check_segments_allows_a_killed_tail_and_nothing_more(tmp_path):
     assert "3 ticks missing" in check_segments([dict(killed, contiguous=gap)])["detail"]
 
 
+# ---------------------------------------------------------------------------------------------- frames
+SENT = {"sync": 4000, "rpdo1": 8000, "nmt": 6, "sdo": 84, "heartbeat": 200}
+
+
+def test_frames_agree_when_every_kind_the_daemon_sent_was_received_as_often():
+    result = check_frames([{"segment": 0, "sent": SENT, "received": dict(SENT)},
+                           {"segment": 1, "sent": SENT, "received": dict(SENT)}])
+    assert result["ok"], result["detail"]
+    assert result["figures"]["kinds"]["sync"] == {"sent": 8000, "received": 8000}
+    assert result["figures"]["compared"] == [0, 1] and result["figures"]["mismatches"] == []
+
+
+def test_a_frame_lost_fails_frames_naming_the_segment_the_kind_and_both_counts():
+    lost = dict(SENT, rpdo1=7999)
+    result = check_frames([{"segment": 0, "sent": SENT, "received": dict(SENT)},
+                           {"segment": 3, "sent": SENT, "received": lost}])
+    assert not result["ok"]
+    assert result["detail"] == "segment 3: rpdo1: the daemon sent 8000, the drives received 7999"
+    assert result["figures"]["kinds"]["rpdo1"] == {"sent": 16000, "received": 15999}
+
+
+def test_a_mismatch_says_when_the_drives_counts_were_still_changing_when_read():
+    behind = {"segment": 3, "sent": SENT, "received": dict(SENT, sync=3000), "settled": False}
+    result = check_frames([behind])
+    assert result["detail"] == ("segment 3: sync: the daemon sent 4000, the drives received 3000 (their counts "
+                                "were still changing when read after it ended)")
+
+
+def test_a_kind_only_one_side_counted_is_a_mismatch_against_zero():
+    result = check_frames([{"segment": 2, "sent": {"command": 10}, "received": {"command": 10, "zero": 1}}])
+    assert not result["ok"] and result["detail"] == "segment 2: zero: the daemon sent 0, the drives received 1"
+
+
+def test_segments_not_compared_are_listed_with_their_reason_never_skipped_silently():
+    result = check_frames([{"segment": 0, "sent": SENT, "received": dict(SENT)},
+                           {"segment": 1, "not_compared": "SIGKILLed: no summary"}])
+    assert result["ok"]
+    assert result["detail"].endswith("; not compared: segment 1 (SIGKILLed: no summary)")
+    assert result["figures"]["not_compared"] == [{"segment": 1, "reason": "SIGKILLed: no summary"}]
+
+
+def test_frames_fail_when_no_segment_could_be_compared():
+    result = check_frames([{"segment": 0, "not_compared": "set-up failed (exit 3): no summary"}])
+    assert not result["ok"] and result["detail"].startswith("no segment could be compared")
+
+
+def test_frames_are_not_applicable_on_real_drives():
+    result = check_frames(None)
+    assert result["ok"] and "not applicable" in result["detail"] and not result["figures"]["applicable"]
+
+
+def test_frame_counts_strip_their_prefix_and_a_delta_counts_what_grew():
+    counters = {"sent_sync": 5, "send_failed": 1, "own": 9, "sent_rpdo1": 10}
+    assert frame_counts(counters, "sent_") == {"sync": 5, "rpdo1": 10}
+    assert frame_delta({"sync": 12, "nmt": 2, "sdo": 4}, {"sync": 5, "sdo": 4}) == {"nmt": 2, "sync": 7}
+
+
 def test_first_failure_is_the_first_failed_invariant_s_name_and_detail():
     passed = check_events([])
     failed = check_growth(process(100, 0.0, 3600, lambda age: 80 + age / 60), BOUNDS)
@@ -288,8 +348,10 @@ def test_write_report_writes_json_that_loads_and_a_page_naming_the_first_failure
                  "contiguous": contiguity(rec)},
                 {"index": 1, "pid": 101, "started_s": 600.0, "ended_s": 1200.0, "exit_code": 0, "files": [],
                  "rows": 0, "lost_rows": None, "lost_allowed": 0, "contiguous": False}]
+    frames = check_frames([{"segment": 0, "not_compared": "SIGKILLed: no summary"},
+                           {"segment": 1, "sent": {"command": 9}, "received": {"command": 8}}])
     invariants = [check_events(events), check_growth(samples, BOUNDS), check_stability(wins, {"latency_ratio": 2}),
-                  check_segments(segments)]
+                  check_segments(segments), frames]
     result = {"campaign": "leaky", "started_utc": "2026-01-01T00:00:00Z", "duration_s": 1200.0, "wall_s": math.inf,
               "interrupted": False, "events": events, "segments": segments, "samples": samples, "windows": wins,
               "invariants": invariants, "ok": False, "first_failure": first_failure(invariants),
@@ -301,8 +363,10 @@ def test_write_report_writes_json_that_loads_and_a_page_naming_the_first_failure
     assert back["first_failure"].startswith("growth: RSS grows")
     page = (tmp_path / "out" / "report.md").read_text()
     assert f"**FAIL: {result['first_failure']}**" in page
-    for heading in ("## Invariants", "## Events", "## Run segments", "## Windows", "## Memory, open files, threads"):
+    for heading in ("## Invariants", "## Events", "## Run segments", "## Frames sent and received", "## Windows",
+                    "## Memory, open files, threads"):
         assert heading in page
+    assert "| command | 9 | 8 | NO |" in page and "- segment 0: SIGKILLed: no summary" in page
     pngs = [p for p in written if p.suffix == ".png"]
     assert sorted(p.stem for p in pngs) == ["events", "latency", "resources", "rms"]
     assert all(f"]({p.name})" in page and p.read_bytes().startswith(b"\x89PNG") for p in pngs)

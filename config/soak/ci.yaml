@@ -9,6 +9,10 @@ seed: 1
 window: 10
 sample_every: 1
 restart_sec: 1
+# A drive back from bus-off is in Fault, as drives latch a lost bus (rtctl/emulators/cia402.py, docs/can.md):
+# the restart that follows is the operator's acknowledgement, so the daemon resets drives found in Fault at
+# enable. An explicit choice of this campaign, not of the run file, which stays what the unit runs.
+overrides: ["driver.fault_reset=true"]
 bounds:
   # 120 s is too short to fit a slope to a few MB of noise, and its few windows with the arm running
   # each begin a fresh process's learning (or hold a VM stall: 60 ms held still costs the elbow
@@ -19,8 +23,8 @@ bounds:
   latency_ratio: 5
   rms_ratio: 50
   warmup: 5
-  # a start right after a run that faulted on late TPDOs has been seen to fail its set-up once (a stale
-  # SDO reply: "Unexpected response 0x43"); the unit retries exit 3, and so does the soak, once here
+  # a start whose set-up fails (exit 3) is retried, as the unit retries it, once here (the stale SDO reply
+  # that once failed one, "Unexpected response 0x43", is dropped by the set-up now: docs/soak.md)
   start_retries: 1
 events:
   - {do: start, at: 2, expect: {state: run, within: 8000}}          # approach, then the trajectory
@@ -33,16 +37,16 @@ events:
   - {do: play, at: 34, trajectory: overload.yaml, expect: {state: fault, within: 8000}}     # an overload
   - {do: restart, at: 46, expect: {exit: 1, restart_state: hold}}
   - {do: start, at: 52, expect: {state: run, within: 8000}}
-  # lost and late TPDOs: the daemon stops (the reason not pinned: driver_fault from the miss counter,
-  # or an overrun, as the loop waits for a TPDO up to tpdo_deadline inside its tick)
-  - {do: drop_tpdo, at: 60, joint: 2, duration: 0.2, expect: {state: fault}}
+  # lost and late TPDOs: a joint rides through tpdo_miss_limit cycles (its reading stale), then the
+  # drive faults; the loop never waits past tpdo_deadline, inside the period (arm_cia402.yaml)
+  - {do: drop_tpdo, at: 60, joint: 2, duration: 0.2, expect: {state: fault, fault: driver_fault, stop: sto, within: 200}}
   - {do: restart, at: 62, expect: {restart_state: hold}}
-  - {do: delay_tpdo, at: 66, joint: 1, duration: 0.2, parameter: 0.3, expect: {state: fault}}
+  - {do: delay_tpdo, at: 66, joint: 1, duration: 0.2, parameter: 0.3, expect: {state: fault, fault: driver_fault, stop: sto, within: 200}}
   - {do: restart, at: 68, expect: {restart_state: hold}}
   - {do: jump, at: 74, joint: 2, parameter: 0.5, expect: {state: fault, fault: implausible_measurement, within: 40}}
   - {do: restart, at: 76, expect: {exit: 1, restart_state: hold}}
+  # the drive is back 0.1 s later, in Fault and Pre-operational; the restart's set-up and fault reset bring it up
   - {do: bus_off, at: 82, joint: 1, expect: {state: fault, fault: driver_fault, within: 80}}
-  - {do: kill_drives, at: 83, expect: {state: fault}}               # a drive bus-off stays silent: new drives
   - {do: restart, at: 84, expect: {exit: 1, restart_state: hold}}
   - {do: start, at: 90, expect: {state: run, within: 8000}}
   - {do: stop, at: 98, expect: {state: stopped, stop: ss1, within: 1200}}

@@ -8,7 +8,11 @@ is the base of :class:`rtctl.drivers.can.cia402.master.CanServo` and
   for tests), shut down at ``close`` only if it opened it;
 - :meth:`~CyclicCanDriver.send`: one frame out, never raising; a failure is
   counted in ``counters["send_failed"]`` and latches a fault unless ``quiet``
-  (the safe stop);
+  (the safe stop); a frame sent is counted per kind, ``counters["sent_<kind>"]``
+  (the kinds are the master's, from its :meth:`~CyclicCanDriver._sent_kinds`
+  table, looked up by CAN id; ``sent_other`` for an id not in it), so that a
+  soak can check that the drives received every frame the master sent
+  (docs/soak.md, the invariant ``frames``);
 - :meth:`~CyclicCanDriver.drain` and :meth:`~CyclicCanDriver.collect`: the
   frames left from the last cycle (late ones), then the frames of this one until
   the master's cycle is complete or its deadline passes;
@@ -26,7 +30,8 @@ these narrower ones, as python-can's ``BusABC.recv`` leaves a backend only
 ``_recv_internal``: ``_setup`` and ``_teardown`` (its first and last frames on
 the bus), ``_cycle`` (one read), ``_on_frame`` (what a frame means),
 ``_complete`` and ``_joint_in`` (what completes a cycle), ``_miss_fault`` (its
-fault message).  The frame layouts are in ``docs/can.md``.
+fault message), ``_sent_kinds`` (the kind of frame on each CAN id it sends on).
+The frame layouts are in ``docs/can.md``.
 """
 from __future__ import annotations
 
@@ -77,11 +82,13 @@ class CyclicCanDriver(Driver):
         self._misses = [0] * self.n_joints       # per joint, cycles in a row it was not in
         self._bus_error_limit = bus_error_limit
         self._bus_errors = 0                     # leaky count of error frames
+        self._sent_keys: dict[int, str] = {}     # CAN id -> "sent_<kind>": built at open, one lookup a frame
 
     # ================================================================ lifecycle
     def _open(self) -> None:
         if self.bus is None:
             self.bus = open_bus(self.options.bus, self.backend)
+        self._sent_keys = {can_id: f"sent_{kind}" for can_id, kind in self._sent_kinds().items()}
         try:
             self._setup()
         except BaseException:
@@ -101,17 +108,21 @@ class CyclicCanDriver(Driver):
         self._cycle(out)
 
     # ================================================================ bus i/o
-    def send(self, can_id: int, data: bytes, quiet: bool = False) -> bool:
+    def send(self, can_id: int, data: bytes, quiet: bool = False, key: str | None = None) -> bool:
         """Send one base frame; a failure is counted and latches a bus fault (unless
-        ``quiet``, in the safe stop, which must go on).  Never raises."""
+        ``quiet``, in the safe stop, which must go on).  Never raises.  A frame sent counts
+        in ``counters[key]``, by default its CAN id's ``sent_<kind>``: a key for frames that
+        share an id but not a kind (MIT's special frames); a frame that failed counts only
+        as ``send_failed``."""
         try:
             self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
-            return True
         except (can.CanError, OSError) as exc:
             self.counters["send_failed"] += 1
             if not quiet:
                 self._latch_fault(f"CAN bus error: cannot send frame 0x{can_id:03X}: {exc}")
             return False
+        self.counters[key or self._sent_keys.get(can_id, "sent_other")] += 1
+        return True
 
     def drain(self) -> None:
         """Handle every frame already received: each came after its cycle's deadline, so it is late."""
@@ -189,6 +200,12 @@ class CyclicCanDriver(Driver):
 
     def _teardown(self) -> None:
         """The protocol's last frames before the bus closes; quiet, never raises."""
+
+    def _sent_kinds(self) -> dict[int, str]:
+        """The kind of frame the master sends on each CAN id (e.g. ``{0x080: "sync"}``), counted as
+        ``sent_<kind>`` by :meth:`send`; the emulated drives count what they receive by the same names.
+        Called once at open, so that a send costs one lookup and one increment."""
+        return {}
 
     @abstractmethod
     def _cycle(self, out: Measurement) -> None:

@@ -8,6 +8,15 @@ arm is ``self.arm``, the pymunk physics of the direct ``pymunk`` backend
 through the physics protocol; :meth:`restart_arm` puts it back at its initial
 state.  ``on_frame`` and ``periodic`` run under ``self._lock``, so fault
 injection from another thread is safe.
+
+Every frame received from the master is counted per kind in ``counters``
+(``received_<kind>``), by the names the master counts what it sent by
+(``sent_<kind>``, rtctl.drivers.can.bus): the protocol says which frames are
+the master's, by :meth:`BusEmulator.received_kinds` (a table by CAN id) or
+:meth:`BusEmulator.received_kind` (when the payload tells, as MIT's special
+frames).  Counted as they arrive, before the protocol looks at them: a frame a
+drive does not act on (a bus-off drive, a malformed one) was received all the
+same.  A soak compares the two (docs/soak.md, the invariant ``frames``).
 """
 from __future__ import annotations
 
@@ -113,6 +122,8 @@ class BusEmulator:
         self.bus = bus if bus is not None else open_bus(bus_options, "emulate")
         self._own_bus = bus is None
         self.counters: Counter = Counter()
+        # CAN id -> "received_<kind>"; the protocol's ids are set before this constructor runs
+        self._received_keys = {can_id: f"received_{kind}" for can_id, kind in self.received_kinds().items()}
         self.steps = 0                                # plant periods simulated
         self.runs = 0                                 # runs ended (the master's safe stop seen)
         self._lock = threading.Lock()
@@ -125,11 +136,25 @@ class BusEmulator:
 
     def handle(self, msg: can.Message, now: float) -> None:
         """One received frame.  Error, remote and extended frames are no protocol's here:
-        counted, not handled; the rest go to :meth:`on_frame`."""
+        counted, not handled; the rest are counted per kind when they are the master's
+        (:meth:`received_kind`) and go to :meth:`on_frame`."""
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             self.counters["ignored"] += 1
-        else:
-            self.on_frame(msg, now)
+            return
+        key = self.received_kind(msg)
+        if key is not None:
+            self.counters[key] += 1
+        self.on_frame(msg, now)
+
+    def received_kinds(self) -> dict[int, str]:
+        """The kind of the master's frames on each CAN id (``{0x080: "sync", ...}``); the protocol's."""
+        return {}
+
+    def received_kind(self, msg: can.Message) -> str | None:
+        """The counter key (``received_<kind>``) of a base data frame from the master, None for a frame
+        that is not the master's (the drives' own, echoed; another node's).  By CAN id; a protocol whose
+        payload tells the kind overrides it."""
+        return self._received_keys.get(msg.arbitration_id)
 
     def on_frame(self, msg: can.Message, now: float) -> None:
         raise NotImplementedError

@@ -60,9 +60,8 @@ SYNC periods) or by command (:meth:`DriveEmulator.inject` in the same
 process; from another process an SDO download to the drive's object 0x2001
 (parameter, u32 ms) then 0x2000 (fault code, u8), see
 :func:`inject_over_can`): drop or delay TPDOs, stop the heartbeat, raise an
-EMCY, enter Fault, leave Operational, go bus-off (an error frame with the
-bus-off flag, then silence; python-can has no way to make a virtual
-controller bus-off), send TPDOs 2 bytes short of their mapping, refuse
+EMCY, enter Fault, leave Operational, go bus-off (below), send TPDOs 2
+bytes short of their mapping, refuse
 Enable operation (staying in Switched on, as a drive with its STO input
 open), ``jump``: send one TPDO whose position is off by ``offset`` rad (over
 SDO: 0x2001 in mrad; 0: 0.5 rad), then the true one again, a garbage
@@ -71,6 +70,24 @@ process also through ``rtctl emulate --control`` (rtctl.tools.emulator_control),
 which reads each drive's record (:class:`rtctl.emulators.bus.DriveRecord`:
 frames received and sent per kind, its power-state transitions, time in
 Operation enabled, RPDOs asking for torque while not enabled).
+
+Bus-off, and the way back: the drive sends an error frame with the bus-off
+flag (python-can has no way to make a virtual controller bus-off), takes its
+torque off in Fault (error code 0x8100, communication; no EMCY can leave) and
+is silent, hearing nothing, for the fault's ``duration`` of wall time (0:
+:data:`BUS_OFF_RESTART`, 0.1 s, the restart-ms a SocketCAN controller is
+commonly given; ISO 11898-1 alone would bring it back in well under a
+millisecond at 1 Mbit/s).  Then it rejoins as CiA 402 drives' firmware
+commonly brings one back (:meth:`Cia402Drive.rejoin_after_bus_off`): a
+reset of communication (0x1000-0x1FFF to their power-on values: no PDOs as
+the master mapped them, no heartbeat, no consumer of the master's), its
+boot-up message, NMT Pre-operational, and EMCY 0x8140 "recovered from
+bus-off", a communication warning.  Its power stage stays in Fault: a drive
+that lost its master while it held the arm latches that, as the drives with
+a bus-off error of their own in their fault list do, so that its error is
+seen and acknowledged; only a fault reset (controlword bit 7, the
+master's ``driver.fault_reset``) leaves it.  A new set-up (NMT, SDO, enable
+with ``fault_reset``) brings it up again.
 
 The arm moves only on SYNC: a period the master skips (a late real-time
 loop) is a SYNC not sent, and the emulated arm stands still for it, unlike a
@@ -117,6 +134,9 @@ FAULT_CODES = {kind: i + 1 for i, kind in enumerate(FAULT_KINDS)}   # value writ
 INJECT_INDEX, INJECT_PARAMETER_INDEX = 0x2000, 0x2001
 JUMP = 0.5                    # rad: a jump's default offset (0x2001 = 0, offset = 0)
 MAX_JUMP = 10.0               # rad: the largest offset (about 1.6e6 counts on arm A: well within 0x6064)
+BUS_OFF_RESTART = 0.1         # s off the bus of a bus_off without a duration: a SocketCAN restart-ms (module doc)
+EMCY_COMMUNICATION, EMCY_BUS_OFF_RECOVERED = 0x8100, 0x8140     # CiA 301 error codes
+ERROR_REGISTER_COMMUNICATION = 0x10                             # 0x1001 bit 4: communication error
 
 
 @dataclass(frozen=True)
@@ -127,8 +147,12 @@ class InjectedFault:
     joint: int = param(1, doc="the joint whose drive misbehaves, from 1", ge=1, le=127)   # CANopen's node ids
     # times <= 1e7 s, loop.duration's bound; a TPDO delay <= 1 s, what the emulator applies at most
     at: float = param(0.0, doc="when, in SYNC periods since the first step of the plant", unit="s", ge=0, le=1e7)
-    duration: float = param(0.0, doc="drop_tpdo, short_tpdo: how long (0: for ever)", unit="s", ge=0, le=1e7)
-    delay: float = param(0.0, doc="delay_tpdo: how late each TPDO is sent", unit="s", ge=0, le=1.0)
+    duration: float = param(0.0, doc="drop_tpdo, short_tpdo, delay_tpdo: how long (0: until the run ends); "
+                                     "bus_off: how long the "
+                                     "drive is off the bus, wall time (0: 0.1 s, a SocketCAN restart-ms)",
+                            unit="s", ge=0, le=1e7)
+    delay: float = param(0.0, doc="delay_tpdo: how late each TPDO is sent (the drive goes on answering SYNCs: "
+                                  "its TPDOs queue, as in a congested controller)", unit="s", ge=0, le=1.0)
     code: int = param(co.EMCY_GENERIC, doc="emcy, fault: the EMCY error code (fault with 0: no EMCY, the "
                                            "statusword alone tells)", ge=0, le=0xFFFF)
     offset: float = param(JUMP, doc="jump: how far the one TPDO's position is off (0: 0.5 rad)", unit="rad",
@@ -705,6 +729,24 @@ class Cia402Drive:
     def master_node(self) -> int:
         return (self.get(co.CONSUMER_HEARTBEAT, 1) >> 16) & 0x7F
 
+    # -- bus-off ----------------------------------------------------------------------------
+    def rejoin_after_bus_off(self) -> list:
+        """Back on the bus after bus-off (module doc): communication reset (0x1000-0x1FFF to their
+        power-on values, then the error register 0x1001 showing a communication error), Pre-operational,
+        the power state left as it is (Fault: only a fault reset leaves it), 0x603F = 0x8140.  The
+        frames: boot-up, then EMCY 0x8140 "recovered from bus-off"."""
+        self._power_on_values(COMMUNICATION_AREA)
+        self._sdo_transfer = None
+        self.latched = None
+        self.nmt = co.PRE_OPERATIONAL
+        self.master_seen_at = None
+        register = ERROR_REGISTER_COMMUNICATION | (0x01 if self.state == co.FAULT else 0)   # bit 0: generic
+        for index, value in ((co.ERROR_REGISTER, register), (co.ERROR_CODE, EMCY_BUS_OFF_RECOVERED)):
+            if self.has(index):
+                self._set(index, 0, value)
+        self.events.append("recovered from bus-off")
+        return [co.heartbeat(self.node, co.BOOT_UP), co.emcy(self.node, EMCY_BUS_OFF_RECOVERED, register)]
+
     # -- faults on command ----------------------------------------------------------------
     def inject(self, kind: str, parameter_s: float = 0.0) -> list:
         """Faults that are the drive's own (the emulator handles the bus-level ones)."""
@@ -845,8 +887,10 @@ class DriveEmulator(BusEmulator):
         check_fault_joints(options.faults, n)
         self._drop_until: dict[int, float] = {}      # node -> step time until which its TPDOs are dropped
         self._short_until: dict[int, float] = {}     # node -> step time until which its TPDOs are 2 bytes short
-        self._delay: dict[int, float] = {}           # node -> s added before its TPDOs
+        self._delay: dict[int, tuple[float, float]] = {}   # node -> (s added before its TPDOs, step time until)
+        self._late: list[tuple[float, int, list]] = []      # (monotonic time due, node, TPDOs) held back
         self._silent: set[int] = set()               # nodes gone bus-off
+        self._rejoin_at: dict[int, float] = {}       # node gone bus-off -> monotonic time it comes back
         self._next_heartbeat: dict[int, float] = {}
         self._boot()
 
@@ -866,6 +910,16 @@ class DriveEmulator(BusEmulator):
     def drive_extra(self, joint: int) -> dict:
         d = self.drives[joint - 1]
         return {"nmt": co.NMT_STATE_NAMES.get(d.nmt, str(d.nmt)), "bus_off": d.node in self._silent}
+
+    def received_kinds(self) -> dict[int, str]:
+        """The master's frames, by the names its counters give them (rtctl.drivers.can.cia402.master):
+        NMT, SYNC, the master's heartbeat, and per drive its RPDOs and SDO requests."""
+        kinds = {co.NMT_ID: "nmt", co.SYNC_ID: "sync",
+                 co.HEARTBEAT_BASE + self.drive_options.master_node: "heartbeat"}
+        for d in self.drives:
+            kinds.update({base + d.node: f"rpdo{k + 1}" for k, base in enumerate(co.RPDO_BASE)})
+            kinds[co.SDO_RX_BASE + d.node] = "sdo"
+        return kinds
 
     # -- frames ------------------------------------------------------------------------
     def on_frame(self, msg: can.Message, now: float) -> None:
@@ -892,6 +946,7 @@ class DriveEmulator(BusEmulator):
             for d in self.drives:
                 if target in (0, d.node) and command in (co.NMT_RESET_NODE, co.NMT_RESET_COMMUNICATION):
                     self._silent.discard(d.node)     # a reset brings a bus-off drive back
+                    self._rejoin_at.pop(d.node, None)
                 if target in (0, d.node) and d.node not in self._silent:
                     self._send(d.node, d.on_nmt(command))
             if self.steps and all(d.nmt == co.STOPPED or d.node in self._silent for d in self.drives):
@@ -935,13 +990,14 @@ class DriveEmulator(BusEmulator):
             if self._drop_until.get(d.node, -1.0) >= t_step:
                 self.counters["dropped"] += 1
                 continue
-            delay = self._delay.get(d.node, 0.0)
-            if delay:
-                time.sleep(delay)                        # late on the bus: after the master's deadline
             frames = d.tpdos()
             if self._short_until.get(d.node, -1.0) >= t_step:
                 frames = [(cob_id, data[:-2]) for cob_id, data in frames]
-            self._send(d.node, frames)
+            delay, until = self._delay.get(d.node, (0.0, -1.0))
+            if until >= t_step:                          # late on the bus: sent by periodic() when due,
+                self._late.append((now + delay, d.node, frames))   # the drive answering SYNCs meanwhile
+            else:
+                self._send(d.node, frames)
         for i, d in enumerate(self.drives):
             self._send(d.node, d.actuate())
             self.tau_start[i] = d.joint_torque()
@@ -976,13 +1032,19 @@ class DriveEmulator(BusEmulator):
         self._drop_until.clear()
         self._short_until.clear()
         self._delay.clear()
+        self._late.clear()
         for d in self.drives:
             d.prev_counts = None
             d.heartbeat_on = True
             d.enable_refused = False
 
     def periodic(self, now: float) -> None:
-        """Heartbeats produced and consumed, on the wall clock."""
+        """Heartbeats produced and consumed, and drives back from bus-off, on the wall clock."""
+        if self._rejoin_at:
+            self._rejoin_due(now)
+        while self._late and self._late[0][0] <= now:
+            _, node, frames = self._late.pop(0)
+            self._send(node, frames)
         for d in self.drives:
             self._send(d.node, d.check_master(now))
             ms = d.get(co.PRODUCER_HEARTBEAT)
@@ -992,6 +1054,13 @@ class DriveEmulator(BusEmulator):
             if now >= due:
                 self._send(d.node, [co.heartbeat(d.node, d.nmt)])
                 self._next_heartbeat[d.node] = max(due + ms / 1000.0, now)
+
+    def _rejoin_due(self, now: float) -> None:
+        """Each drive whose time off the bus is over rejoins it (module doc)."""
+        for node in [n for n, at in self._rejoin_at.items() if now >= at]:
+            del self._rejoin_at[node]
+            self._silent.discard(node)
+            self._send(node, self.by_node[node].rejoin_after_bus_off())
 
     def _send(self, node: int, frames: list) -> None:
         if node in self._silent:
@@ -1020,12 +1089,13 @@ class DriveEmulator(BusEmulator):
             until = self._drop_until if f.kind == "drop_tpdo" else self._short_until
             until[d.node] = t_step + f.duration if f.duration > 0 else math.inf
         elif f.kind == "delay_tpdo":
-            self._delay[d.node] = min(f.delay, 1.0)         # a longer stall would only hang the emulator
+            self._delay[d.node] = (f.delay, t_step + f.duration if f.duration > 0 else math.inf)
         elif f.kind == "bus_off":
             self.bus.send(can.Message(arbitration_id=co.CAN_ERR_BUSOFF, is_error_frame=True, dlc=8,
                                       data=bytes(8), is_extended_id=False))
             self._silent.add(d.node)
-            d.enter_fault(co.EMCY_GENERIC)          # its EMCY cannot leave: the drive is off the bus
+            self._rejoin_at[d.node] = time.monotonic() + (f.duration or BUS_OFF_RESTART)
+            d.enter_fault(EMCY_COMMUNICATION)       # its EMCY cannot leave: the drive is off the bus
             d.events.append("bus-off")
         elif f.kind in ("emcy", "fault"):
             frames = [co.emcy(d.node, f.code)] if f.kind == "emcy" else d.enter_fault(f.code)
@@ -1043,7 +1113,8 @@ class DriveEmulator(BusEmulator):
             if kind in FAULT_KINDS:
                 joint = self.drives.index(drive) + 1
                 self._inject(InjectedFault(kind, joint, 0.0,
-                                           duration=parameter if kind in ("drop_tpdo", "short_tpdo") else 0.0,
+                                           duration=parameter if kind in ("drop_tpdo", "short_tpdo", "bus_off")
+                                           else 0.0,
                                            delay=parameter if kind == "delay_tpdo" else 0.0))
 
     def _run_schedule(self) -> None:

@@ -56,6 +56,8 @@ from rtctl.model.schema import param
 TWO_PI = 2.0 * math.pi
 FAULT_KINDS = ("stop_replying", "garbage_reply")
 MOTOR_MODE, IDLE = "motor mode", "idle"      # a motor's power states in its record
+# the counter key of a frame to a motor: its special kind by payload, else a command (the master's names)
+_RECEIVED_SPECIAL = {data: f"received_{kind}" for data, kind in mit.SPECIAL.items()}
 
 
 @dataclass(frozen=True)
@@ -180,6 +182,13 @@ class MitEmulator(BusEmulator):
         return [(m.id, m.record) for m in self.motors]
 
     # -- frames ------------------------------------------------------------------------
+    def received_kind(self, msg: can.Message) -> str | None:
+        """A frame to one of our motors is the master's: enter, exit or zero by its payload, else a
+        command (rtctl.drivers.can.mit.master counts what it sends by these names)."""
+        if msg.arbitration_id not in self.by_id:
+            return None
+        return _RECEIVED_SPECIAL.get(bytes(msg.data), "received_command")
+
     def on_frame(self, msg: can.Message, now: float) -> None:
         """One received base data frame; never raises for a frame's content."""
         motor = self.by_id.get(msg.arbitration_id)

@@ -165,6 +165,19 @@ class CanServoOptions:
                                              "empty: the fixed CiA 402 objects, unchecked")
 
 
+class _CountingNetwork(canopen.Network):
+    """canopen's network, each frame it sends (the set-up's SDO requests, retries included) counted in the
+    master's counters as ``sent_sdo``, as the frames of :meth:`CyclicCanDriver.send` are per kind."""
+
+    def __init__(self, bus: can.BusABC, counters):
+        super().__init__(bus)
+        self._counters = counters
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        super().send_message(can_id, data, remote)      # raises when it fails: not counted
+        self._counters["sent_sdo"] += 1
+
+
 def bus_kwargs(bus: dict) -> dict:
     """The ``can.Bus`` keyword arguments of the config, as they are (a copy)."""
     return dict(bus)
@@ -237,7 +250,7 @@ class CanServo(CyclicCanDriver):
 
     def _configure(self) -> None:
         """SDO set-up of every drive through the canopen package, then NMT start."""
-        network = canopen.Network(self.bus)
+        network = _CountingNetwork(self.bus, self.counters)
         network.NOTIFIER_CYCLE = 0.02           # so that stopping its notifier takes no longer
         network.connect()
         try:
@@ -561,6 +574,13 @@ class CanServo(CyclicCanDriver):
                                   f"({state}){emcy}")
 
     # ================================================================ sending
+    def _sent_kinds(self) -> dict[int, str]:
+        """NMT, SYNC, each drive's RPDO1 and our heartbeat: every frame :meth:`send` sends.  The set-up's
+        SDO requests go through canopen, and :class:`_CountingNetwork` counts them (``sent_sdo``)."""
+        kinds = {co.NMT_ID: "nmt", co.SYNC_ID: "sync", co.HEARTBEAT_BASE + self.options.master_node: "heartbeat"}
+        kinds.update((co.RPDO_BASE[0] + node, "rpdo1") for node in self.nodes)
+        return kinds
+
     def _heartbeat(self, now: float, force: bool = False, quiet: bool = False) -> None:
         if force or now >= self._next_heartbeat:
             self.send(*co.heartbeat(self.options.master_node, co.OPERATIONAL), quiet=quiet)

@@ -24,11 +24,24 @@ many drives lack 0x60C2) gets a note, not a failure; one that reads back
 another value than was written fails.  Notes go to ``notes``, which the master
 copies into its ``events``.  The master's state is left alone:
 :class:`rtctl.drivers.can.cia402.master.CanServo` keeps it.
+
+Every SDO transfer takes only the reply that answers it (CiA 301: the
+command specifier, the multiplexer index:sub-index of an initiate reply or an
+abort, the toggle bit of a segment).  Replies queued before the request, and
+any other that comes while it waits, are stale: the drive's late answer to a
+request that timed out (``_boot`` retries 0x1000 on a drive slow to answer),
+a reply to an earlier session.  canopen's own upload and download take the
+next reply whatever it answers, and once failed a set-up with "Unexpected
+response 0x43" (docs/soak.md).  Stale replies are dropped and counted
+(``stale``, a note), never taken and never a failure; the frames still go
+through canopen's SdoClient (its queue of replies, its send, its abort).
 """
 from __future__ import annotations
 
 import logging
 import math
+import queue
+import struct
 import time
 from dataclasses import dataclass
 
@@ -40,6 +53,13 @@ from rtctl.model.errors import DriveMismatch, DriverError
 
 MISSING = (co.ABORT_NO_OBJECT, co.ABORT_NO_SUBINDEX)    # SDO aborts of an object the drive lacks
 NO_MAX_TORQUE = 0xFFFF       # DriveLimits.max_permille of a drive without 0x6072: beyond any int16 command
+# CiA 301 SDO frames: the command byte (its top three bits the command specifier), then the multiplexer
+_COMMAND, _TOGGLE, _LAST, _EXPEDITED, _SIZE_INDICATED = 0xE0, 0x10, 0x01, 0x02, 0x01
+_DOWNLOAD, _UPLOAD, _UPLOAD_SEGMENT = 0x20, 0x40, 0x60            # the client's requests
+_UPLOAD_REPLY, _DOWNLOAD_REPLY, _ABORT = 0x40, 0x60, 0x80         # the server's replies
+_MUX, _MUX_REQUEST = struct.Struct("<HB"), struct.Struct("<BHB")
+ABORT_TIMED_OUT, ABORT_OUT_OF_MEMORY = 0x0504_0000, 0x0504_0005
+MAX_UPLOAD = 64              # bytes: the set-up reads objects of 4 at most; a segmented upload longer is aborted
 
 
 @dataclass(frozen=True)
@@ -67,9 +87,19 @@ class DriveSetup:
         self.dictionary = dictionary
         self.node = remote.id
         self.notes: list[str] = []
+        self.stale = 0                       # SDO replies dropped: they answered no request of ours
+        self._last_stale = b""
 
     def run(self) -> DriveLimits:
-        """Configure the drive.  A drive that does not fit raises DriverError."""
+        """Configure the drive.  A drive that does not fit raises DriverError.  Stale SDO replies
+        dropped on the way are noted."""
+        try:
+            return self._configure()
+        finally:
+            if self.stale:
+                self.notes.append(f"can_servo: node {self.node}: SDO set-up{self._stale_note()}")
+
+    def _configure(self) -> DriveLimits:
         device = self._boot()
         if device & 0xFFFF != co.PROFILE_402:
             raise DriveMismatch(f"can_servo: node {self.node}: device type 0x{device:08X} is not a CiA 402 drive")
@@ -97,19 +127,19 @@ class DriveSetup:
     def _boot(self) -> int:
         """Device type 0x1000, retried until the drive answers or ``boot_timeout`` passes."""
         deadline = time.monotonic() + self.options.boot_timeout
-        quiet = logging.getLogger("canopen.sdo.client")   # it warns of every time-out while we wait
+        quiet = logging.getLogger("canopen.sdo.client")   # it logs every abort of a time-out while we wait
         level = quiet.level
         quiet.setLevel(logging.CRITICAL)
         try:
             while True:
                 try:
-                    return int.from_bytes(self.remote.sdo.upload(co.DEVICE_TYPE, 0), "little")
+                    return int.from_bytes(self._upload(co.DEVICE_TYPE, 0), "little")
                 except canopen.SdoCommunicationError as exc:
                     if time.monotonic() > deadline:
                         raise DriverError(f"can_servo: node {self.node} does not answer SDO (0x1000) within "
                                           f"{self.options.boot_timeout:g} s: {exc}") from exc
-                except canopen.SdoAbortedError as exc:
-                    raise DriverError(f"can_servo: node {self.node}: SDO read 0x1000: {exc}") from exc
+                except Exception as exc:    # noqa: BLE001 -- an abort, a malformed reply
+                    raise self._sdo_error("SDO read 0x1000", exc) from exc
         finally:
             quiet.setLevel(level)
 
@@ -204,23 +234,23 @@ class DriveSetup:
     # ================================================================ SDO
     def read(self, index: int, sub: int, signed: bool = False) -> int:
         try:
-            return int.from_bytes(self.remote.sdo.upload(index, sub), "little", signed=signed)
-        except Exception as exc:    # noqa: BLE001 -- canopen can fail on a malformed reply in its own ways
+            return int.from_bytes(self._upload(index, sub), "little", signed=signed)
+        except Exception as exc:    # noqa: BLE001 -- a malformed reply fails in its own ways
             raise self._sdo_error(f"SDO read {describe(index, sub, self.dictionary)}", exc) from exc
 
     def write(self, index: int, sub: int, value: int, size: int) -> None:
         try:
-            self.remote.sdo.download(index, sub, _raw(value, size))
+            self._download(index, sub, _raw(value, size))
         except Exception as exc:    # noqa: BLE001
             raise self._sdo_error(f"SDO write {describe(index, sub, self.dictionary)} = {value}", exc) from exc
 
     def _has(self, index: int, sub: int, what: str) -> bool:
         """Whether the drive has an optional object (one upload of it); False, and a note, if not."""
-        return self._optional(index, sub, what, lambda: self.remote.sdo.upload(index, sub), "SDO read")
+        return self._optional(index, sub, what, lambda: self._upload(index, sub), "SDO read")
 
     def _write_optional(self, index: int, sub: int, value: int, size: int, what: str) -> bool:
         """Write an object the drive may lack: False, and a note, if it does."""
-        return self._optional(index, sub, what, lambda: self.remote.sdo.download(index, sub, _raw(value, size)),
+        return self._optional(index, sub, what, lambda: self._download(index, sub, _raw(value, size)),
                               "SDO write", f" = {value}", "; not set")
 
     def _optional(self, index: int, sub: int, what: str, transfer, action: str, value: str = "",
@@ -238,13 +268,82 @@ class DriveSetup:
                 raise self._sdo_error(f"{action} {describe(index, sub, self.dictionary)}{value}", exc) from exc
             self.notes.append(f"can_servo: node {self.node}: no 0x{index:04X}:{sub:02X} ({what}): {exc}{not_done}")
             return False
-        except Exception as exc:    # noqa: BLE001 -- canopen can fail on a malformed reply in its own ways
+        except Exception as exc:    # noqa: BLE001 -- a malformed reply fails in its own ways
             raise self._sdo_error(f"{action} {describe(index, sub, self.dictionary)}{value}", exc) from exc
 
     def _sdo_error(self, action: str, exc: Exception) -> DriverError:
         if isinstance(exc, (canopen.SdoAbortedError, canopen.SdoCommunicationError)):
             return DriverError(f"can_servo: node {self.node}: {action}: {exc}")
         return DriverError(f"can_servo: node {self.node}: {action}: malformed reply: {exc!r}")
+
+    # ================================================================ SDO transfers, each reply matched
+    # (module doc): canopen's SdoClient carries the frames, its queue fed by the network's notifier
+    def _upload(self, index: int, sub: int) -> bytes:
+        """An SDO upload, expedited or segmented as the drive answers (CiA 301)."""
+        mux = _MUX.pack(index, sub)
+        first = self._exchange(_MUX_REQUEST.pack(_UPLOAD, index, sub) + bytes(4), mux,
+                               lambda r: r[0] & _COMMAND == _UPLOAD_REPLY and r[1:4] == mux)
+        command = first[0]
+        if command & _EXPEDITED:
+            return bytes(first[4:8 - ((command >> 2) & 3) if command & _SIZE_INDICATED else 8])
+        data, toggle = b"", 0
+        while True:
+            reply = self._exchange(bytes((_UPLOAD_SEGMENT | toggle,)) + bytes(7), mux,
+                                   lambda r, t=toggle: r[0] & (_COMMAND | _TOGGLE) == t)
+            data += reply[1:8 - ((reply[0] >> 1) & 7)]
+            if reply[0] & _LAST:
+                return data
+            if len(data) > MAX_UPLOAD:
+                self.remote.sdo.abort(ABORT_OUT_OF_MEMORY)
+                raise canopen.SdoCommunicationError(f"segmented upload longer than {MAX_UPLOAD} bytes")
+            toggle ^= _TOGGLE
+
+    def _download(self, index: int, sub: int, raw: bytes) -> None:
+        """An expedited SDO download of 1 to 4 bytes (every object the set-up writes)."""
+        mux = _MUX.pack(index, sub)
+        command = _DOWNLOAD | _EXPEDITED | _SIZE_INDICATED | (4 - len(raw)) << 2
+        self._exchange(_MUX_REQUEST.pack(command, index, sub) + raw.ljust(4, b"\0"), mux,
+                       lambda r: r[0] & _COMMAND == _DOWNLOAD_REPLY and r[1:4] == mux)
+
+    def _exchange(self, request: bytes, mux: bytes, answers) -> bytes:
+        """Send ``request`` and return its reply, the first frame that ``answers`` it; an abort of
+        this transfer (its multiplexer ``mux``) raises SdoAbortedError.  Replies already queued are
+        stale, and so is every other frame that comes meanwhile.  No reply within the SDO time-out
+        is an SdoCommunicationError, after our abort of the transfer (as canopen does)."""
+        sdo = self.remote.sdo
+        replies = sdo.responses
+        while not replies.empty():
+            self._stale(replies.get_nowait())
+        sdo.send_request(request)
+        deadline = time.monotonic() + sdo.RESPONSE_TIMEOUT
+        while True:
+            try:
+                reply = replies.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                sdo.abort(ABORT_TIMED_OUT)
+                raise canopen.SdoCommunicationError(f"No SDO response received{self._stale_note()}") from None
+            if len(reply) != 8:
+                raise ValueError(f"SDO reply of {len(reply)} bytes ({reply.hex(' ')}), not 8")
+            if reply[0] & _COMMAND == _ABORT and reply[1:4] == mux:
+                raise canopen.SdoAbortedError(int.from_bytes(reply[4:8], "little"))
+            if answers(reply):
+                return reply
+            self._stale(reply)
+
+    def _stale(self, reply: bytes) -> None:
+        """A reply that answers no request of ours: counted, the last kept for the note."""
+        self.stale += 1
+        self._last_stale = reply
+
+    def _stale_note(self) -> str:
+        """": 2 stale SDO replies dropped (the last 0x43 for 0x1000:00)", or nothing."""
+        if not self.stale:
+            return ""
+        r = self._last_stale
+        names_object = len(r) >= 4 and r[0] & _COMMAND in (_UPLOAD_REPLY, _DOWNLOAD_REPLY, _ABORT)
+        what = f" for 0x{int.from_bytes(r[1:3], 'little'):04X}:{r[3]:02X}" if names_object else ""
+        return (f": {self.stale} stale SDO repl{'y' if self.stale == 1 else 'ies'} dropped (the last "
+                f"0x{r[0]:02X}{what})")
 
 
 def _raw(value: int, size: int) -> bytes:

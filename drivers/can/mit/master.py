@@ -35,7 +35,9 @@ missing (or late) for ``miss_limit`` ticks in a row, a reply naming a driver
 id that is none of ours; and, from the base, an error frame with the bus-off
 flag, a send that fails.  Malformed frames (wrong DLC, on the reply id) and
 unexpected ones (other ids, remote, extended) are counted in ``counters``,
-never raised.
+never raised.  Frames sent are counted per kind: ``sent_command``,
+``sent_enter`` and ``sent_exit`` (motor mode; ``sent_zero`` is never sent),
+the names the emulator counts what it receives by (``received_<kind>``).
 
 Units per joint: q = direction (p - zero_offset), dq = direction v, where p
 and v are the motor's output-side position (rad) and velocity (rad/s);
@@ -56,6 +58,9 @@ from rtctl.drivers.can.mit import codec as mit
 from rtctl.model.errors import ConfigError, DriverError
 from rtctl.model.robot import MAX_ANGLE, MAX_SPEED, MAX_TORQUE, Robot
 from rtctl.model.schema import param
+
+# the counter keys of the special frames, which share the motor's CAN id with its commands
+SENT_ENTER, SENT_EXIT = "sent_enter", "sent_exit"
 
 
 @dataclass(frozen=True)
@@ -152,7 +157,7 @@ class MitServo(CyclicCanDriver):
         while not all(self._got):
             for i, m in enumerate(self.motors):
                 if not self._got[i]:
-                    self.send(*mit.special(m, "enter"))
+                    self.send(*mit.special(m, "enter"), key=SENT_ENTER)
             self._motor_mode = True
             self.collect(time.monotonic() + self.options.reply_deadline)
             if not all(self._got) and time.monotonic() > deadline:
@@ -175,7 +180,7 @@ class MitServo(CyclicCanDriver):
         for frame in self._zero:
             self.send(*frame, quiet=True)
         for m in self.motors:
-            self.send(*mit.special(m, "exit"), quiet=True)
+            self.send(*mit.special(m, "exit"), quiet=True, key=SENT_EXIT)
         self._motor_mode = False
         self._outstanding = False
         self._frames = list(self._zero)
@@ -186,8 +191,12 @@ class MitServo(CyclicCanDriver):
         """Exit motor mode if still in it; quiet."""
         if self._motor_mode:
             for m in self.motors:
-                self.send(*mit.special(m, "exit"), quiet=True)
+                self.send(*mit.special(m, "exit"), quiet=True, key=SENT_EXIT)
             self._motor_mode = False
+
+    def _sent_kinds(self) -> dict[int, str]:
+        """Every frame on a motor's id is a command but the special ones, which :meth:`send` is told."""
+        return {m: "command" for m in self.motors}
 
     # ================================================================ cyclic path
     def _cycle(self, out: Measurement) -> None:

@@ -11,6 +11,9 @@ The invariants, in the report's order:
                 lost at a SIGKILL (two blocks: the one being filled and one in the writer's queue);
   torque_off    no torque applied in a row of state stopped or fault, in any segment;
   drives        the emulated drives took no torque while disabled, and none was left enabled at the end;
+  frames        per segment that ended with a summary, each kind of frame the daemon sent (sent_*) as
+                often as the emulated drives received it (received_*, their counts between the segment's
+                start and its end); the others are listed as not compared, with the reason;
   growth        resident memory, open files and threads of the daemon, slopes per hour within bounds;
   stability     wake-up p99 and tracking RMS of the last windows against the first.
 """
@@ -25,10 +28,13 @@ from rtctl.runtime.recording import open_recordings
 from rtctl.runtime.states import FAULT, STOPPED
 from rtctl.tools.soak.invariants import (
     check_events,
+    check_frames,
     check_growth,
     check_segments,
     check_stability,
     first_failure,
+    frame_counts,
+    frame_delta,
     invariant,
 )
 from rtctl.tools.soak.procstats import Sampler
@@ -43,10 +49,12 @@ def start_sampler(s, every: float) -> Sampler:
 
 def analyse(s, plan, sampler, interrupted: bool, started_utc: str, setup_error: str | None = None) -> dict:
     """The soak's result dict (the shape rtctl.tools.soak.report writes)."""
-    segments, wins, torque = [], [], []
+    segments, wins, torque, frames = [], [], [], []
     for seg in s.segments:
-        d, w, t = _segment(s, seg)
+        d, w, t, summary = _segment(s, seg)
+        d["frames"] = _frames(seg, summary)
         segments.append(d)
+        frames.append(d["frames"])
         wins += w
         torque += t
     samples = sampler.samples if sampler is not None else []
@@ -62,6 +70,7 @@ def analyse(s, plan, sampler, interrupted: bool, started_utc: str, setup_error: 
         check_segments(segments),
         _torque_off(torque),
         _drives(s),
+        check_frames(frames if s.c.drives == "emulate" else None),
         check_growth(samples, bounds),
         check_stability(wins, bounds),
     ]
@@ -73,23 +82,24 @@ def analyse(s, plan, sampler, interrupted: bool, started_utc: str, setup_error: 
             "first_failure": failure}
 
 
-def _segment(s, seg) -> tuple[dict, list[dict], list[str]]:
-    """The segment's figures, its windows (placed on the soak's time line) and its torque-off violations."""
+def _segment(s, seg) -> tuple[dict, list[dict], list[str], dict | None]:
+    """The segment's figures, its windows (placed on the soak's time line), its torque-off violations and
+    its recording's summary (None: none, as after a SIGKILL)."""
     d = {"index": seg.index, "pid": seg.pid, "started_s": round(seg.started_s, 3),
          "ended_s": None if seg.ended_s is None else round(seg.ended_s, 3), "exit_code": seg.exit_code,
          "killed": seg.killed, "files": seg.files, "rows": 0, "lost_rows": None, "lost_allowed": 0,
          "contiguous": False}
     if seg.setup_failed:            # a start retried: no tick ran, so there is no run to check
         d.update(contiguous=True, lost_rows=0, detail="set-up failed before the first tick (exit 3): retried")
-        return d, [], []
+        return d, [], [], None
     if not seg.files:
         d["detail"] = "no recording"
-        return d, [], []
+        return d, [], [], None
     try:
         rec = open_recordings(seg.files)
     except RtctlError as exc:
         d["detail"] = str(exc)
-        return d, [], []
+        return d, [], [], None
     cont = contiguity(rec, s.period)
     d["rows"], d["contiguous"] = cont["rows"], cont
     if seg.killed:      # what the last status showed run, less what the file holds: the unflushed tail
@@ -103,7 +113,44 @@ def _segment(s, seg) -> tuple[dict, list[dict], list[str]]:
     for x in w:
         x["segment"] = seg.index
         x["soak_s"] = round(offset + x["start_s"], 3)
-    return d, w, _torque_in_off_states(rec, seg.index)
+    return d, w, _torque_in_off_states(rec, seg.index), rec.summary
+
+
+def _frames(seg, summary: dict | None) -> dict:
+    """The segment's entry for the invariant frames: what the daemon sent and the drives received per kind,
+    or why the two cannot be compared."""
+    entry: dict = {"segment": seg.index}
+    why = _not_comparable(seg, summary)
+    if why:
+        entry["not_compared"] = why
+        if seg.received_at_kill is not None:      # what the killed drives received of it, for the record
+            entry["received_until_killed"] = frame_delta(frame_counts(seg.received_at_kill, "received_"),
+                                                         frame_counts(seg.received_before or {}, "received_"))
+        return entry
+    entry["sent"] = frame_counts(summary["driver_counters"], "sent_")
+    entry["received"] = frame_delta(frame_counts(seg.received_after, "received_"),
+                                    frame_counts(seg.received_before, "received_"))
+    entry["settled"] = seg.received_settled
+    return entry
+
+
+def _not_comparable(seg, summary: dict | None) -> str:
+    """Why the segment's frames cannot be compared ("" when they can)."""
+    if seg.setup_failed:
+        return "set-up failed (exit 3): no summary"
+    if seg.killed:
+        return "SIGKILLed: no summary"
+    if seg.drives_replaced:
+        return "the drives were replaced during it (kill_drives): two emulators counted its frames"
+    if seg.ended_s is None:
+        return "its end was not seen"
+    if seg.received_before is None or seg.received_after is None:
+        return seg.received_unread or "the drives' record was not read"
+    if summary is None:
+        return f"no summary in its recording (exit {seg.exit_code})"
+    if "driver_counters" not in summary:
+        return "its summary has no driver_counters"
+    return ""
 
 
 def _torque_in_off_states(rec, segment: int) -> list[str]:

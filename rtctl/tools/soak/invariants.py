@@ -194,6 +194,61 @@ def _segment_problem(seg: dict) -> str | None:
     return None
 
 
+# ---------------------------------------------------------------------------------------------- frames
+def frame_counts(counters: dict, prefix: str) -> dict[str, int]:
+    """{kind: n} of the counters named ``prefix`` + kind (the master's ``sent_``, the drives' ``received_``)."""
+    return {k[len(prefix):]: int(v) for k, v in counters.items() if k.startswith(prefix)}
+
+
+def frame_delta(after: dict[str, int], before: dict[str, int]) -> dict[str, int]:
+    """What a count per kind grew by from ``before`` to ``after`` (a kind missing is 0)."""
+    return {k: after.get(k, 0) - before.get(k, 0) for k in sorted(set(after) | set(before))
+            if after.get(k, 0) != before.get(k, 0)}
+
+
+def check_frames(segments: list[dict] | None) -> dict:
+    """The daemon and the emulated drives agree on every frame they exchanged: per segment, each kind's
+    count the daemon sent (its summary's ``sent_*``) equals what the drives received in it.
+
+    ``segments``: one entry per daemon process, ``{"segment": k, "sent": {kind: n}, "received":
+    {kind: n}}`` (``"settled": False``: the drives' counts were still changing when read, said with a
+    mismatch), or ``{"segment": k, "not_compared": why}`` (no summary, drives replaced, ...): listed
+    in the figures and the detail, never skipped silently.  None: real drives, no record to compare
+    with (not applicable).  No segment compared fails: a soak that compared nothing has shown nothing."""
+    if segments is None:
+        return invariant("frames", True, "real drives: no emulator record, not applicable", {"applicable": False})
+    compared = [s for s in segments if "not_compared" not in s]
+    skipped = [{"segment": s["segment"], "reason": s["not_compared"]} for s in segments if "not_compared" in s]
+    kinds: dict[str, dict[str, int]] = {}
+    mismatches = []
+    for seg in compared:
+        sent, received = seg["sent"], seg["received"]
+        for kind in sorted(set(sent) | set(received)):
+            n_sent, n_received = sent.get(kind, 0), received.get(kind, 0)
+            total = kinds.setdefault(kind, {"sent": 0, "received": 0})
+            total["sent"] += n_sent
+            total["received"] += n_received
+            if n_sent != n_received:
+                mismatches.append({"segment": seg["segment"], "kind": kind, "sent": n_sent, "received": n_received,
+                                   "settled": seg.get("settled", True)})
+    figures = {"applicable": True, "compared": [s["segment"] for s in compared], "not_compared": skipped,
+               "kinds": dict(sorted(kinds.items())), "mismatches": mismatches}
+    unchecked = ("; not compared: " + ", ".join(f"segment {s['segment']} ({s['reason']})" for s in skipped)
+                 if skipped else "")
+    if mismatches:
+        m = mismatches[0]
+        extra = len(mismatches) - 1
+        more = f" ({extra} more mismatch{'es' if extra > 1 else ''})" if extra else ""
+        unsettled = "" if m["settled"] else " (their counts were still changing when read after it ended)"
+        return invariant("frames", False, f"segment {m['segment']}: {m['kind']}: the daemon sent {m['sent']}, the "
+                                          f"drives received {m['received']}{unsettled}{more}", figures)
+    if not compared:
+        return invariant("frames", False, "no segment could be compared" + unchecked, figures)
+    frames = sum(k["sent"] for k in kinds.values())
+    return invariant("frames", True, f"{len(compared)} segments: the drives received each of the {frames} frames "
+                                     f"the daemon sent, per kind ({', '.join(kinds)}){unchecked}", figures)
+
+
 def first_failure(invariants: list[dict]) -> str | None:
     """"name: detail" of the first invariant that failed, or None when all passed."""
     for inv in invariants:

@@ -4,8 +4,10 @@
 and infinities as null, paths as strings), for a CI job or a later
 comparison of two soaks.  ``report.md`` is for a person: the verdict first
 (PASS, or FAIL and the first invariant that failed), then the invariants,
-the event timeline, the run segments (one per daemon process), the windows
-and the resources' growth, then the figures.
+the event timeline, the run segments (one per daemon process), the frames
+the daemon sent against those the drives received (per kind, and the
+segments not compared), the windows and the resources' growth, then the
+figures.
 
 The figures are PNGs beside the page, linked by relative names, so the
 folder moves as one.  matplotlib is an optional extra (``pip install
@@ -78,7 +80,7 @@ def page(result: dict) -> list[tuple]:
     """The page as rtctl.tools.report's blocks (rendered by its to_markdown)."""
     return [("h1", f"rtctl soak: {result.get('campaign', '?')}"), ("p", f"**{verdict(result)}**"),
             ("list", _header(result)), *_invariants(result), *_events(result), *_segments(result),
-            *_windows(result), *_resources(result)]
+            *_frames(result), *_windows(result), *_resources(result)]
 
 
 def _header(result: dict) -> list[str]:
@@ -116,6 +118,32 @@ def _segments(result: dict) -> list[tuple]:
                      _num(s.get("ended_s"), ".1f"), _text(s.get("exit_code")), _text(s.get("rows")),
                      _text(s.get("lost_rows")), _text(s.get("lost_allowed", 0)), _ok(cont)])
     return [("h2", "Run segments"), _table_or(header, rows, "No daemon process ran.")]
+
+
+def _frames(result: dict) -> list[tuple]:
+    """The invariant frames' figures: per kind the totals compared, the mismatches, the segments not compared."""
+    inv = next((i for i in result.get("invariants") or [] if i["name"] == "frames"), None)
+    blocks: list[tuple] = [("h2", "Frames sent and received")]
+    figures = (inv or {}).get("figures") or {}
+    if not figures.get("applicable"):
+        return blocks + [("p", inv["detail"] if inv else "Not checked.")]
+    rows = [[kind, t["sent"], t["received"], _ok(t["sent"] == t["received"])]
+            for kind, t in (figures.get("kinds") or {}).items()]
+    compared = figures.get("compared") or []
+    which = f"segment{'s' if len(compared) != 1 else ''} {', '.join(str(k) for k in compared)}" if compared else \
+        "no segment"
+    blocks += [("p", f"Totals over the segments compared ({which}): the daemon's sent_* counts against the "
+                     f"emulated drives' received_* between each segment's start and end."),
+               _table_or(["kind", "sent by the daemon", "received by the drives", "agree"], rows,
+                         "No frames compared.")]
+    if figures.get("mismatches"):
+        blocks.append(("table", ["segment", "kind", "sent", "received", "drives' counts settled"],
+                       [[m["segment"], m["kind"], m["sent"], m["received"], _ok(m.get("settled"))]
+                        for m in figures["mismatches"]]))
+    skipped = [f"segment {s['segment']}: {s['reason']}" for s in figures.get("not_compared") or []]
+    if skipped:
+        blocks += [("p", "Not compared:"), ("list", skipped)]
+    return blocks
 
 
 def _windows(result: dict) -> list[tuple]:

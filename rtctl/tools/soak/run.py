@@ -14,8 +14,17 @@ Each event: the daemon's tick count is read, the event is done, and its
 expectation is polled on the status socket until it holds or ``within``
 ticks have passed (an exit: that long in time; a restart: after the new
 process is ready).  Then the analysis (rtctl.tools.soak.invariants) and the
-report (rtctl.tools.soak.report).  SIGINT ends the soak early: what ran is
-analysed and reported.
+report (rtctl.tools.soak.report).
+
+Between two daemon processes (before the first, after the last) the emulated
+drives' counts of the master's frames (``received_*``) are read, once they
+have stopped changing (the last frames of a safe stop may be on their way):
+the end of one segment and the start of the next, so that the invariant
+``frames`` compares each segment's ``sent_*`` (its summary) with what the
+drives received in it.  ``kill_drives`` marks its segment as one two
+emulators served (not comparable), its drives' record read before the kill.
+
+SIGINT ends the soak early: what ran is analysed and reported.
 """
 from __future__ import annotations
 
@@ -37,6 +46,7 @@ from rtctl.runtime.status import query
 from rtctl.tools.emulator_control import ask
 from rtctl.tools.soak import analysis
 from rtctl.tools.soak.analysis import ENABLED_STATES
+from rtctl.tools.soak.busguard import check_bus_for_emulation
 from rtctl.tools.soak.campaign import OPERATOR, Campaign, Planned, describe, expected, load_campaign, schedule
 
 # run in the soak's own folder, as systemd runs the unit outside any checkout: `python -m` puts the working
@@ -46,6 +56,9 @@ POLL = 0.02                 # s between status queries while an expectation is a
 EXIT_HARDWARE = 3           # rtctl's exit code for hardware unavailable at set-up
 DRIVES_PRIORITY = 70        # SCHED_FIFO of the emulated drives: below the daemon's loop (80) and its helpers (79)
 START_RETRIES = 5           # the unit's StartLimitBurst=6 starts in its interval: the first and 5 more
+SETTLE = 1.0                # s at most for the drives' counts of the master's frames to stop changing
+SETTLE_POLL = 0.05          # s between two looks at them
+RECEIVED = "received_"      # the drives' counters of the master's frames, per kind (rtctl.emulators.bus)
 
 
 @dataclass
@@ -62,6 +75,13 @@ class Segment:
     killed: bool = False
     setup_failed: bool = False      # exit 3 before its first tick: the unit's retry, not a run
     files: list[str] = field(default_factory=list)
+    # the emulated drives' counts of the master's frames (RECEIVED...) before it started and after it ended
+    received_before: dict | None = None
+    received_after: dict | None = None
+    received_unread: str = ""       # why one of them could not be read
+    received_settled: bool = True   # both read once the counts had stopped changing (else after SETTLE s)
+    drives_replaced: bool = False   # kill_drives during it: two emulators counted its frames
+    received_at_kill: dict | None = None   # the killed drives' counts, read just before
 
 
 class Soak:
@@ -73,8 +93,11 @@ class Soak:
         for d in (self.state_dir, self.runtime_dir):
             d.mkdir(mode=0o750, parents=True, exist_ok=True)
         self.run_file = str((base / campaign.run).resolve())
-        self.overrides = list(campaign.overrides) + _private_port(self.run_file, list(campaign.overrides))
+        port = _private_port(self.run_file, list(campaign.overrides))
+        self.own_port = bool(port)          # a free port picked here: nobody else is on that bus
+        self.overrides = list(campaign.overrides) + port
         cfg = load_run(self.run_file, self.overrides)
+        self.bus = dict(getattr(cfg.driver.params, "bus", {}))
         self.period = cfg.loop.period
         self.chunk_rows = cfg.telemetry.chunk_rows
         self.status_path = os.path.expandvars(cfg.status.socket.replace("$RUNTIME_DIRECTORY", str(self.runtime_dir)))
@@ -115,6 +138,8 @@ class Soak:
     def start_drives(self) -> None:
         if self.c.drives != "emulate":
             return
+        if self.drives is None:             # the first drives: the bus must be one no real drive is on
+            check_bus_for_emulation(self.bus, "driver.bus", listen=not self.own_port)
         cmd = [*RTCTL, "emulate", self.run_file, *_sets(self.overrides), "--control", self.emulator_path]
         err = open(self.work / "emulator.log", "ab")
         self.drives = subprocess.Popen(cmd, stdout=err, stderr=err, env=self._env(), cwd=self.work)
@@ -146,13 +171,56 @@ class Soak:
             raise RtctlError(f"the emulated drives refused {request.get('command')}: {reply.get('error')}")
         return reply
 
+    def received(self, record: dict | None = None) -> dict:
+        """The drives' counts of the master's frames per kind (``received_*``), of ``record`` or read now
+        (RtctlError when the drives cannot be asked)."""
+        counters = (record if record is not None else self.emulator({"command": "record"}))["counters"]
+        return {k: v for k, v in counters.items() if k.startswith(RECEIVED)}
+
+    def settled_record(self) -> tuple[dict, bool]:
+        """The drives' record once their counts of the master's frames are the same at two looks
+        :data:`SETTLE_POLL` apart (a daemon's last frames may still be on their way), or after
+        :data:`SETTLE` s; and whether they had settled.  RtctlError when the drives cannot be asked."""
+        deadline = time.monotonic() + SETTLE
+        record = self.emulator({"command": "record"})
+        while time.monotonic() < deadline:
+            time.sleep(SETTLE_POLL)
+            again = self.emulator({"command": "record"})
+            if self.received(again) == self.received(record):
+                return again, True
+            record = again
+        return record, False
+
+    def _drives_between(self, record: dict | None = None, why: str = "",
+                        settled: bool = True) -> tuple[dict | None, str, bool]:
+        """The drives' counts of the master's frames between two daemon processes, ``record``'s or read once
+        settled: noted as the last segment's end, returned for the next one's start, with why they could
+        not be read ("": they were, or there are no emulated drives) and whether they had settled."""
+        if self.c.drives != "emulate":
+            return None, "", True
+        if record is None and not why:
+            try:
+                record, settled = self.settled_record()
+            except RtctlError as exc:
+                why = str(exc)
+        counts = None if record is None else self.received(record)
+        if self.segments:
+            last = self.segments[-1]
+            last.received_after = counts
+            last.received_settled = last.received_settled and settled
+            if counts is None and not last.received_unread:
+                last.received_unread = f"the drives' record after it ended: {why}"
+        return counts, why, settled
+
     def start_daemon(self, retries: int = START_RETRIES) -> Segment:
         k = len(self.segments)
+        received_before, why, settled = self._drives_between()
         out = open(self.work / f"daemon-{k}.log", "ab")
         before = set(os.listdir(self.state_dir))
         self.daemon = subprocess.Popen([*RTCTL, "run", self.run_file, "--realtime", *_sets(self.overrides)],
                                        stdout=out, stderr=out, env=self._env(), cwd=self.work)
-        seg = Segment(k, self.daemon.pid, self.now())
+        seg = Segment(k, self.daemon.pid, self.now(), received_before=received_before, received_settled=settled,
+                      received_unread=f"the drives' record before it started: {why}" if why else "")
         seg.files = sorted(before)          # replaced by the new files at its end
         self.segments.append(seg)
         deadline = time.monotonic() + self.c.ready_timeout
@@ -208,12 +276,17 @@ class Soak:
             if self.wait_exit(30.0) is None:
                 self.daemon.kill()
                 self.wait_exit(30.0)
+        elif self.daemon is not None:
+            self._ended(self.segments[-1])  # it had exited unseen (an interrupted soak)
+        why, settled = "the drives' process had exited", True
         if self.drives is not None and self.drives.poll() is None:
-            time.sleep(0.2)                 # the last frames of the daemon's safe stop reach the drives
-            try:
-                self.final_record = self.emulator({"command": "record"})
+            try:                            # once the last frames of the daemon's safe stop reached the drives
+                self.final_record, settled = self.settled_record()
             except RtctlError as exc:
+                why = str(exc)
                 self.log(f"the drives' record at the end: {exc}")
+        self._drives_between(self.final_record, "" if self.final_record else why, settled)
+        if self.drives is not None and self.drives.poll() is None:
             self.drives.send_signal(signal.SIGTERM)
             try:
                 self.drives.wait(10.0)
@@ -272,6 +345,13 @@ class Soak:
             self.segments[-1].killed = e.do == "sigkill"
             self.daemon.send_signal(signal.SIGKILL if e.do == "sigkill" else signal.SIGTERM)
         elif e.do == "kill_drives":             # a drive that dies; new ones are on the bus a moment later
+            seg = self.segments[-1]
+            try:
+                if not seg.drives_replaced:     # the drives it started with: what they received of it
+                    seg.received_at_kill = self.received()
+            except RtctlError as exc:
+                self.log(f"the drives' record before kill_drives: {exc}")
+            seg.drives_replaced = True
             self.drives.send_signal(signal.SIGKILL)
             self.drives.wait()
             self.start_drives()
