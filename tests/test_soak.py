@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import textwrap
 from pathlib import Path
@@ -153,6 +154,26 @@ def test_a_wrong_expected_outcome_fails_the_soak_and_names_the_event(tmp_path):
     assert set(by_name["frames"]["figures"]["kinds"]) == {"nmt", "sdo", "sync", "rpdo1", "heartbeat"}
     assert [e["ok"] for e in report["events"]] == [True, False, True]
     assert len(report["segments"]) == 2 and report["segments"][0]["exit_code"] == 1
+
+
+def test_sigterm_ends_the_soak_early_with_the_report_of_what_ran_and_its_processes_stopped(tmp_path):
+    """A soak in the background has SIGINT ignored (as a shell starts it there); SIGTERM is how it is
+    stopped then, and it must leave no daemon running."""
+    out = tmp_path / "report"
+    soak = subprocess.Popen([*RTCTL, "soak", str(campaign_file(tmp_path, SHORT.format(state="fault"))), "--out",
+                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    for line in soak.stdout:                    # the first event played: a daemon runs
+        if "start" in line:
+            break
+    soak.send_signal(signal.SIGTERM)
+    rest = soak.communicate(timeout=120)[0]
+    assert soak.returncode == 130 and "soak interrupted: the report covers what ran" in rest, rest
+    report = json.loads((out / "report.json").read_text())
+    assert report["interrupted"] and not report["ok"]
+    assert report["segments"] and all(seg["ended_s"] is not None for seg in report["segments"])
+    for seg in report["segments"]:
+        with pytest.raises(ProcessLookupError):
+            os.kill(seg["pid"], 0)
 
 
 def test_the_mit_campaign_passes(tmp_path):

@@ -35,6 +35,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -498,6 +499,7 @@ def soak(path, out: Path, log=print, work: Path | None = None) -> dict:
     interrupted, setup_error = False, None
     started_utc = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     sampler = None
+    restore = _interrupt_on_signals()
     try:
         s.start_drives()
         s.start_daemon()
@@ -518,9 +520,11 @@ def soak(path, out: Path, log=print, work: Path | None = None) -> dict:
         setup_error = str(exc)
         log(f"the soak could not go on: {exc}")
     finally:
+        _ignore_signals()                # the clean-up is bounded; a second signal must not cut it short
         s.stop_all()
         if sampler is not None:
             sampler.stop()
+        restore()
     result = analysis.analyse(s, plan, sampler, interrupted, started_utc, setup_error)
     analysis.report(result, out)
     if own_work and result["ok"]:
@@ -528,6 +532,29 @@ def soak(path, out: Path, log=print, work: Path | None = None) -> dict:
     else:
         result["work"] = str(work)
     return result
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _interrupt_on_signals():
+    """SIGINT and SIGTERM end the soak early, with its report (a soak started in the background has
+    SIGINT ignored, and SIGTERM is what a service manager or kill sends); the function that restores the
+    handlers there were.  Only the main thread can set them (elsewhere: nothing done)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    before = {sig: signal.signal(sig, interrupt) for sig in STOP_SIGNALS}
+    return lambda: [signal.signal(sig, handler) for sig, handler in before.items()]
+
+
+def _ignore_signals() -> None:
+    if threading.current_thread() is threading.main_thread():
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
 
 
 def _sleep_until(s: Soak, at: float) -> None:
