@@ -10,6 +10,7 @@ import itertools
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 import can
@@ -140,6 +141,26 @@ def test_open_enters_motor_mode_and_its_replies_are_the_first_measurement():
             np.testing.assert_allclose(driver.torque_actual, [10.0, -1.0], atol=mit.quantum(300.0, 12))
         assert wait_for(lambda: not any(m.motor_mode for m in emulator.motors))   # close exits motor mode
     assert driver.counters["malformed"] == 0
+
+
+def test_replies_in_before_the_read_count_though_their_deadline_passed_while_the_loop_waited():
+    """On the real-time clock a tick's read comes a period after the last write, past any reply_deadline
+    below the period (the default 2 ms among them): the replies already in are that tick's reading."""
+    sets = [f"driver.bus.channel={channel()}", "driver.reply_deadline=0.0005", "driver.miss_limit=1"]
+    cfg = load_run(MIT_VIRTUAL, sets)
+    with build_emulator(MIT_VIRTUAL, sets) as emulator:
+        driver = MitServo(cfg.robot, T, cfg.driver.params)
+        with driver:
+            meas = Measurement(2)
+            driver.read(meas)
+            driver.enable()
+            for k in range(1, 6):
+                driver.write(np.array([1.0, -0.5]))
+                wait_for(lambda: emulator.steps == k and emulator.counters["sent"] == 2 + 2 * k)   # replies sent
+                time.sleep(T)                            # the rest of the period: the deadline has passed
+                driver.read(meas)
+                assert driver.fault is None
+            assert driver.counters["reply_missed"] == 0 and emulator.steps == 5
 
 
 # ====================================================================== tracking
