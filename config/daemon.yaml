@@ -27,8 +27,17 @@ watchdogs:
   overrun_threshold: 20
   saturation_time: 0.5
   saturation_action: fault
-  # The arm tracks the paper's trajectory within 4e-4 rad; a joint this far off its reference is
-  # not being controlled (a frozen measurement, a drive that does not follow, a collision).
+  # A torque chattering on and off the limit (one tick of actuation delay: 46 % / 68 % of ticks) is
+  # never there saturation_time in a row; more than 35 % of any second at the limit faults.  Not the
+  # simulated runs' 20 %: stalls of this shared VM make the arm catch up at the limit (bursts of 100 ms
+  # stalls, one every 0.3 s, emulated on the simulated clock: 27 % of a second on the elbow).
+  saturation_window: 1.0
+  saturation_fraction: 0.35
+  # The arm tracks the paper's trajectory within 4e-4 rad on the simulated clock; a joint this far
+  # off its reference is not being controlled (a frozen measurement, a drive that does not follow, a
+  # collision, a reference faster than alpha's clip: 0.48 rad).  Not the simulated runs' 0.05 rad:
+  # on this shared VM stalls cost the arm 0.05 rad (35 ms) to 0.2 rad (60 ms), and the daemon rides
+  # them out (docs/install.md).  On a robot PC whose loop keeps its deadlines, 0.05 rad will do.
   max_tracking_error: [0.2, 0.3]
 safe_stop:
   # tracking error, joint limit, saturation: stop under feedback (SS1) rather than let the arm fall;

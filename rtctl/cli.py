@@ -98,9 +98,15 @@ examples:
 """
 
 _TUNE_EXAMPLES = """\
+--engine builtin (the default) is the reproducible seeded search.  --engine optuna
+(pip install 'rtctl[tune]') keeps a study in --storage (default: PATH.study.db
+beside --out): the same command run again resumes it up to --budget, and the same
+command with --storage postgresql://... on several machines joins one study.
+
 examples:
   rtctl tune --space config/tuning/pid.yaml --out pid_tuned.yaml --budget 20 --jobs 2
   rtctl tune --space config/tuning/dnbs.yaml --out dnbs_tuned.yaml --budget 20 --json search.json
+  rtctl tune --engine optuna --space config/tuning/pid.yaml --out pid_tuned.yaml --budget 20 --workers 2
 """
 
 _STATUS_EXAMPLES = """\
@@ -299,8 +305,17 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--out", required=True, metavar="PATH.yaml", help="where to write the best profile")
     tune.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
     tune.add_argument("--budget", type=int, help="candidates to evaluate (default: the space's)")
-    tune.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    tune.add_argument("--jobs", "--workers", type=int, default=2, metavar="N",
+                      help="worker processes on this machine (default 2)")
     tune.add_argument("--json", metavar="PATH", help="write every candidate and its figures as JSON")
+    tune.add_argument("--engine", choices=("builtin", "optuna"), default="builtin",
+                      help="builtin: the seeded search (default); optuna: a study in --storage (TPE or CMA-ES, "
+                           "pruning), resumable and shared over processes and machines")
+    tune.add_argument("--sampler", choices=("tpe", "cmaes"), help="optuna's sampler (default tpe)")
+    tune.add_argument("--storage", metavar="URL", help="optuna's study storage, a URL SQLAlchemy opens (default "
+                      "sqlite:///PATH.study.db beside --out; postgresql://user:pass@host/db for many machines)")
+    tune.add_argument("--study", metavar="NAME", help="optuna's study (default: named for the space, the run "
+                      "file and a digest of the search's definition)")
 
     status = _subparser(sub, "status", "show a running daemon's live state", _STATUS_EXAMPLES)
     status.add_argument("--socket", required=True, metavar="PATH", help="the daemon's status socket")
@@ -400,15 +415,30 @@ def cmd_run(args) -> int:
     summary = runner.execute(runner.build(cfg), started=_STARTED, load_weights=args.load_weights,
                              save_weights=args.save_weights, stop=stop, progress=True)
     emit(format_report(summary), sys.stdout)
+    for line in _limit_lines(summary):
+        emit(line, sys.stdout)
     if args.summary_json:
         write_json(args.summary_json, summary)
     if summary["fault"]:                        # latched at the end (a fault the operator reset is in "faults")
         f = summary["fault"]
-        emit(f"rtctl: stopped on fault: {f['reason']} at tick {f['tick']}: {f['detail']}")
+        where = f" on joint {f['joint']}" if f.get("joint") else ""
+        emit(f"rtctl: stopped on fault: {f['reason']}{where} at tick {f['tick']}: {f['detail']}")
         return EXIT_FAULT
     if summary["stop"]:
         emit(f"rtctl: stopped on request {_how_stopped(summary)}")
     return EXIT_OK
+
+
+def _limit_lines(summary: dict) -> list[str]:
+    """One line per joint that spent ticks at a limit (the summary's ticks_at_limit): at which, how many
+    ticks and what share of the run's."""
+    lines, ticks = [], max(summary["ticks"], 1)
+    for i, joint in enumerate(summary["joints"]):
+        at = {key: n for key, n in joint.get("ticks_at_limit", {}).items() if n}
+        if at:
+            lines.append(f"joint {i + 1} at a limit: " + ", ".join(f"{key} {n} ticks ({n / ticks:.1%})"
+                                                                 for key, n in at.items()))
+    return lines
 
 
 def _how_stopped(summary: dict) -> str:
@@ -430,12 +460,13 @@ def _how_stopped(summary: dict) -> str:
 
 def cmd_check(args) -> int:
     from rtctl.runtime import runner
+    from rtctl.runtime.feasibility import velocity_warnings
     from rtctl.tools.emulate import EMULATORS, emulator_options
     path, cfg = _load(args)
     parts = runner.build(cfg)
     if cfg.driver.name in EMULATORS:       # the emulated drives' section, which rtctl run leaves out
         emulator_options(path, args.overrides, cfg.driver.name, cfg.robot.n_joints)
-    for warning in parts.warnings:
+    for warning in (*parts.warnings, *velocity_warnings(cfg, parts.controller)):
         print(f"rtctl: warning: {warning}", file=sys.stderr)
     print(f"{path}: ok ({cfg.robot.name}, {parts.cfg.robot.n_joints} joints, {cfg.driver.name} backend, "
           f"{cfg.controller.name} controller, {cfg.trajectory.name} trajectory, "
@@ -479,8 +510,16 @@ def cmd_tune(args) -> int:
     path = Path(args.config or default_config_path())
     if args.jobs < 1 or (args.budget is not None and args.budget < 1):
         raise RtctlError("--jobs and --budget must be at least 1")
-    result = search(path, Path(args.space), args.overrides, args.seed, args.jobs, args.budget)
-    write_profile(result, Path(args.out), "rtctl " + " ".join(sys.argv[1:]))
+    command = "rtctl " + " ".join(sys.argv[1:])
+    if args.engine == "optuna":
+        from rtctl.tools.tune_optuna import tune
+        result = tune(path, Path(args.space), args.overrides, Path(args.out), args.seed, args.jobs, args.budget,
+                      args.sampler or "tpe", args.storage, args.study, command)
+    elif args.sampler or args.storage or args.study:
+        raise RtctlError("--sampler, --storage and --study are for --engine optuna")
+    else:
+        result = search(path, Path(args.space), args.overrides, args.seed, args.jobs, args.budget)
+    write_profile(result, Path(args.out), command)
     best = result["best"]
     print(f"best score {best['score']:.3f}: " + " ".join(f"{k}={v:.6g}" for k, v in best["values"].items()))
     print(f"wrote {args.out}")

@@ -56,7 +56,7 @@ def test_check_warns_of_a_daemon_without_a_tracking_error_bound():
 
 
 def test_the_shipped_run_files_need_no_warning():
-    for name in ("default.yaml", "daemon.yaml", "pelican.yaml", "three_link.yaml"):
+    for name in ("default.yaml", "daemon.yaml", "pelican.yaml", "three_link.yaml", "can_udp.yaml", "mit_virtual.yaml"):
         result = rtctl("check", f"config/{name}")
         assert result.returncode == 0 and result.stderr == "", f"{name}: {result.stderr}"
 
@@ -74,6 +74,38 @@ def test_run_prints_the_table_beside_the_papers_and_writes_the_summary(tmp_path)
     for joint in summary["joints"]:
         assert set(joint) >= {"rms", "ms", "max_abs_err", "max_abs_tau", "sat_fraction"}
         assert joint["ms"] == pytest.approx(joint["rms"] ** 2)
+
+
+def test_run_reports_the_ticks_each_joint_spent_at_each_limit_on_a_reference_too_fast(tmp_path):
+    summary_path = tmp_path / "summary.json"
+    result = rtctl("run", "--duration", "5", "--summary-json", str(summary_path), "--set", "driver.backend=analytic",
+                   "--set", "trajectory.joints.1.omega=3.0", "--set", "watchdogs.max_tracking_error=[]")
+    assert result.returncode == 0, result.stderr
+    shoulder, elbow = (j["ticks_at_limit"] for j in json.loads(summary_path.read_text())["joints"])
+    assert shoulder == {"torque_limit": 0, "alpha.output_limit": 0, "u.output_limit": 0}
+    assert elbow["alpha.output_limit"] > 100           # the velocity command clipped: the joint falls behind
+    (line,) = [x for x in result.stdout.splitlines() if "at a limit" in x]
+    assert line.startswith("joint 2 at a limit: ")
+    assert f"alpha.output_limit {elbow['alpha.output_limit']} ticks (" in line
+
+
+def test_check_warns_of_a_trajectory_faster_than_the_controllers_velocity_command_limit(tmp_path):
+    fast = tmp_path / "fast.yaml"
+    fast.write_text("type: paper\njoints:\n  - {b: 0.785, c: 0.1745, d: -2.0, omega: 5.0}\n"
+                    "  - {b: 1.047, c: 2.0, d: -1.8, omega: 3.0}\n")      # the elbow at omega 3 rad/s
+    result = rtctl("check", "config/default.yaml", "--set", f"trajectory={fast}")
+    assert result.returncode == 0 and "ok" in result.stdout
+    assert result.stderr.splitlines() == ["rtctl: warning: trajectory: joint 2 reaches 6 rad/s over 20 s, faster than "
+                                          "the dnbs controller's velocity command limit 5 rad/s: the joint "
+                                          "cannot follow it"]
+
+
+def test_check_warns_of_approaches_faster_than_the_controllers_velocity_command_limit():
+    result = rtctl("check", "config/default.yaml", "--set", "motion.max_speed=[4.0,1.0]")
+    assert result.returncode == 0
+    assert result.stderr.splitlines() == ["rtctl: warning: motion.max_speed: joint 1 approaches and moves at up to "
+                                          "4 rad/s, faster than the dnbs controller's velocity command limit 3 "
+                                          "rad/s: the joint cannot follow them"]
 
 
 def test_run_writes_one_telemetry_row_per_tick_with_the_documented_columns(tmp_path):

@@ -486,3 +486,43 @@ def test_wrong_offset_length_names_the_network():
 @pytest.mark.parametrize("name", ["dnbs.yaml", "dnbs_paper.yaml", "dnbs_pelican.yaml", "dnbs_bus.yaml"])
 def test_profile_builds_against_the_schema(name):
     assert len(profile(name).joints) == 2
+
+
+# ---------------------------------------------------------------------------- the limits that bind, counted
+
+def clipped_joint(alpha_limit=0.2, u_limit=2.0):
+    """One joint of two integrators (constant nodes, R << P), alpha's and u's outputs clipped."""
+    alpha = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0),), output_limit=alpha_limit)
+    u_net = Network(p0=1.0, q=1.0, r=1e-12, eta=1.0, init_scale=0.0, exponents=((0, 0, 0),), output_limit=u_limit)
+    return DNBS(arm(1), Params(joints=(JointNetworks(alpha, u_net),)), T)
+
+
+def test_the_steps_at_each_output_limit_are_counted_per_joint_until_reset():
+    c = clipped_joint()
+    ref, tau, probes = np.zeros((1, REF_WIDTH)), np.zeros(1), np.zeros((1, len(DNBS.PROBES)))
+    ref[0, REF_Q] = ref[0, REF_AHEAD] = 1.0      # e1 = 1 drives alpha to its limit, alpha drives u up to its
+    alpha_at, u_at = 0, 0
+    for _ in range(30):
+        c.step(np.zeros(1), np.zeros(1), ref, tau)
+        c.probe(np.zeros(1), np.zeros(1), ref, probes)
+        alpha_at += abs(probes[0, 0]) >= 0.2
+        u_at += abs(tau[0]) >= 2.0
+    assert 0 < u_at < 30 and alpha_at == 30
+    assert c.limit_counts() == {"alpha.output_limit": [30], "u.output_limit": [u_at]}
+    c.reset()
+    assert c.limit_counts() == {"alpha.output_limit": [0], "u.output_limit": [0]}
+
+
+def test_only_the_output_limits_a_profile_sets_are_counted():
+    c = clipped_joint(alpha_limit=None)
+    assert list(c.limit_counts()) == ["u.output_limit"] and c.velocity_limits() is None
+
+
+def test_the_velocity_limits_are_alphas_output_limits():
+    c = DNBS(arm(), profile("dnbs_tuned.yaml"), T)
+    np.testing.assert_array_equal(c.velocity_limits(), [3.0, 5.0])
+
+
+def test_the_counts_are_not_part_of_the_memory_a_weights_file_keeps():
+    c = clipped_joint()
+    assert all(value.shape == (2,) for key, value in c.state_dict().items() if ".m" in key)

@@ -99,7 +99,7 @@ def test_long_saturation_faults_when_configured_to(tmp_path):
 
 def test_long_saturation_only_warns_by_default(tmp_path):
     summary, _ = run(tmp_path, "loop.duration=0.5", "watchdogs.saturation_time=0.05",
-                     "robot.links.1.torque_limit=0.5")
+                     "robot.links.1.torque_limit=0.5", "watchdogs.max_tracking_error=[]")   # 0.5 Nm: lost
     assert summary["faults"] == []
     assert summary["warnings"][0]["reason"] == "saturation"
     assert summary["ticks"] == 200

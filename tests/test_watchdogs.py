@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from rtctl.drivers.base import Measurement
 from rtctl.model.errors import ConfigError
@@ -230,6 +231,23 @@ def test_a_position_step_the_speed_limit_cannot_make_is_implausible(parts):
     assert faults[3].reason == "implausible_measurement" and faults[3].joint == 2 and "6229" in faults[3].detail
 
 
+def test_a_fresh_reading_after_stale_ones_may_have_moved_over_all_their_ticks(parts):
+    """Joint 2 moves at 4 rad/s while its drive's reading stands still for 5 ticks (ridden through, below
+    stale_ticks): the fresh one is 6 periods of motion from the held one, plausible; 6 periods at 3 times the
+    speed limit are not."""
+    speed_limits = np.array([[-200.0, 200.0, 5.0], [-200.0, 200.0, 5.0]])
+    for speed, implausible in ((4.0, False), (15.0, True)):   # jump_margin 2: up to 10 rad/s
+        wd = Watchdogs(WatchdogConfig(stale_ticks=10), LIMIT, T, speed_limits, np.array([1024000, 655300]))
+        meas = Measurement(2)
+        faults = []
+        for k in range(8):
+            if k == 0 or k >= 6:                     # ticks 1-5: the same reading, stamp and all
+                meas.q[1], meas.stamp[:] = speed * k * T, k * T
+            faults.append(wd.check_measurement(k, k * T, meas, parts.driver))
+        assert faults[:6] == [None] * 6
+        assert (faults[6] is not None and faults[6].reason == "implausible_measurement") == implausible, faults[6]
+
+
 def test_a_non_finite_reading_is_implausible(parts):
     faults = position_steps(watchdogs(), parts, [0.0, np.nan])
     assert faults[1].reason == "implausible_measurement" and faults[1].joint == 2
@@ -251,7 +269,123 @@ def test_periods_skipped_before_an_on_time_tick_count_without_the_tick():
 
 
 def test_warnings_kept_are_bounded_but_all_are_counted(parts):
-    wd = watchdogs(saturation_time=T, saturation_action="warn")
+    wd = watchdogs(saturation_time=T, saturation_fraction=1.0, saturation_action="warn")   # the window rule off
     for k in range(300):                                # saturating every other tick: 150 episodes
         check(wd, k, [0.0, -20.0 if k % 2 else 0.0], parts)
     assert wd.warning_count == 150 and len(wd.warnings) == 100
+
+
+# ---------------------------------------------------------------------------- saturation: the window rule
+# A sliding window (saturation_window) of commands; more than saturation_fraction of them at the limit trips,
+# in a row or not.  At T = 2.5 ms, 1 s is 400 commands and 0.2 of it 80: the 81st trips.
+
+def windowed(**cfg):
+    return watchdogs(saturation_time=0.5, saturation_window=1.0, saturation_fraction=0.2, **cfg)
+
+
+def chatter(wd, parts, ticks, first=0, every=2):
+    """``ticks`` ticks from tick ``first``: joint 2 commanded at its limit on every ``every``-th tick
+    (None: never), joint 1 at rest; the faults returned."""
+    faults = []
+    for k in range(first, first + ticks):
+        at = every is not None and k % every == 0
+        faults.append(check(wd, k, [0.0, -15.0 if at else 0.0], parts))
+    return [f for f in faults if f is not None]
+
+
+def test_a_torque_chattering_on_and_off_the_limit_trips_the_window_rule_naming_joint_fraction_and_window(parts):
+    wd = windowed(saturation_action="warn")
+    assert chatter(wd, parts, 2000) == []                  # warnings are not faults
+    (warning,) = wd.warnings                              # however long it goes on
+    assert warning.reason == "saturation" and warning.joint == 2 and warning.tick == 160   # the 81st at the limit
+    assert "15 Nm limit in 81 of the last 400 commands (20.2% of 1 s)" in warning.detail
+    assert "watchdogs.saturation_fraction 0.2" in warning.detail
+
+
+def test_the_same_chattering_never_trips_the_in_a_row_rule(parts):
+    wd = watchdogs(saturation_time=2 * T, saturation_fraction=1.0, saturation_action="fault")   # the window off
+    assert chatter(wd, parts, 2000) == [] and wd.warning_count == 0
+
+
+def test_a_torque_at_the_limit_for_no_more_than_the_fraction_does_not_trip(parts):
+    wd = windowed(saturation_action="fault")
+    assert chatter(wd, parts, 4000, every=5) == []         # 80 of every 400 commands: not more than 20 %
+
+
+def test_the_window_rule_faults_when_configured_to(parts):
+    faults = chatter(windowed(saturation_action="fault"), parts, 400)
+    assert faults[0].reason == "saturation" and faults[0].joint == 2 and faults[0].tick == 160
+
+
+def test_a_joint_that_stays_saturated_warns_again_only_once_it_fell_to_half_the_fraction(parts):
+    wd = windowed(saturation_action="warn")
+    chatter(wd, parts, 1000)                               # 50 %: tripped at tick 160
+    chatter(wd, parts, 1000, first=1000, every=4)          # 25 %: still past the fraction
+    chatter(wd, parts, 1000, first=2000)                   # 50 % again: the same episode
+    chatter(wd, parts, 400, first=3000, every=None)        # the window empties: re-armed
+    chatter(wd, parts, 400, first=3400)
+    assert [w.tick for w in wd.warnings] == [160, 3560]
+
+
+def test_two_joints_tripping_in_the_same_tick_are_both_reported(parts):
+    wd = windowed(saturation_action="warn")
+    for k in range(400):
+        check(wd, k, [150.0, -15.0] if k % 2 else [0.0, 0.0], parts)
+    assert sorted((w.joint, w.tick) for w in wd.warnings) == [(1, 161), (2, 162)]
+
+
+def test_enabling_the_drives_again_forgets_the_window(parts):
+    wd = windowed(saturation_action="warn")
+    chatter(wd, parts, 150)                                # 75 commands at the limit: 5 short of a trip
+    wd.resume()
+    assert chatter(wd, parts, 150, first=150) == [] and wd.warnings == []
+
+
+def test_a_saturation_fraction_of_1_never_trips(parts):
+    wd = watchdogs(saturation_time=10.0, saturation_fraction=1.0)
+    for k in range(800):
+        check(wd, k, [0.0, 15.0], parts)
+    assert wd.warnings == []
+
+
+# ---------------------------------------------------------------------------- the tracking bound from arrival
+
+def test_a_joint_is_held_to_its_tracking_bound_from_its_first_tick_within_it(parts):
+    wd = watchdogs(max_tracking_error=(0.1, 0.1))
+    assert check(wd, 0, [0.0, 0.0], parts, q=(0.0, 0.0), q_ref=(0.0, 0.5)) is None   # a step: joint 2 0.5 rad off
+    assert check(wd, 1, [0.0, 0.0], parts, q=(0.0, 0.45), q_ref=(0.0, 0.5)) is None  # arrived
+    fault = check(wd, 2, [0.0, 0.0], parts, q=(0.0, 0.25), q_ref=(0.0, 0.5))
+    assert fault.reason == "tracking_error" and fault.joint == 2 and "beyond 0.1" in fault.detail
+
+
+def test_a_joint_that_starts_on_its_reference_is_held_to_its_bound_at_once(parts):
+    wd = watchdogs(max_tracking_error=(0.1, 0.1))
+    assert check(wd, 0, [0.0, 0.0], parts) is None
+    assert check(wd, 1, [0.0, 0.0], parts, q=(0.2, 0.0), q_ref=(0.0, 0.0)).joint == 1
+
+
+# ---------------------------------------------------------------------------- the shipped run files' values
+RUN_FILES = [*sorted(CONFIG.glob("*.yaml")), CONFIG / "soak" / "arm_cia402.yaml", CONFIG / "soak" / "arm_mit.yaml"]
+
+
+@pytest.mark.parametrize("path", RUN_FILES, ids=lambda p: p.name)
+def test_every_shipped_run_file_sets_a_tracking_bound_and_the_saturation_window(path):
+    assert {"saturation_window", "saturation_fraction", "max_tracking_error"} <= set(
+        yaml.safe_load(path.read_text())["watchdogs"])
+    cfg = load_run(path)
+    bound = cfg.watchdogs.max_tracking_error
+    assert len(bound) == cfg.robot.n_joints
+    assert max(bound) <= 0.3                               # a joint lost to a too fast reference is 0.48 rad off
+    assert cfg.watchdogs.saturation_fraction < 0.46        # one tick of delay chatters at 46 % / 68 %
+
+
+def test_the_papers_experiment_stays_a_hundred_times_inside_its_bound_and_never_saturates():
+    summary = runner.execute(runner.build(load_run(DEFAULT)))
+    bound = load_run(DEFAULT).watchdogs.max_tracking_error
+    assert summary["faults"] == [] and summary["warning_count"] == 0
+    assert all(j["max_abs_err"] * 100 < b for j, b in zip(summary["joints"], bound))
+
+
+def test_the_default_bound_faults_on_a_joint_lost_to_a_reference_faster_than_its_velocity_command():
+    summary = runner.execute(runner.build(load_run(DEFAULT, ["trajectory.joints.1.omega=3.0"])))
+    assert [(f["reason"], f["joint"]) for f in summary["faults"]] == [("tracking_error", 2)]

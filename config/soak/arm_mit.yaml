@@ -29,6 +29,13 @@ watchdogs:
   overrun_threshold: 20
   saturation_time: 0.5
   saturation_action: fault
+  # A torque chattering on and off the limit (one tick of actuation delay: 46 % / 68 % of ticks) is
+  # never there saturation_time in a row; more than 35 % of any second at the limit faults.  Not the
+  # simulated runs' 20 %: stalls of this shared VM make the arm catch up at the limit (bursts of 100 ms
+  # stalls, one every 0.3 s, emulated on the simulated clock: 27 % of a second on the elbow).
+  saturation_window: 1.0
+  saturation_fraction: 0.35
+  # as config/daemon.yaml: a lost joint faults, a stall of the VM (60 ms: 0.2 rad) does not
   max_tracking_error: [0.2, 0.3]
   stale_ticks: 20               # as driver.miss_limit: the VM's stalls are ridden through
 safe_stop:

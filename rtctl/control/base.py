@@ -91,3 +91,15 @@ class Controller(ABC):
     def is_finite(self) -> bool:
         """False once any internal state (weights, covariances) is NaN or infinite."""
         return True
+
+    def velocity_limits(self) -> np.ndarray | None:
+        """Per joint, the fastest joint speed (rad/s) the law can ask for (inf: no limit), or None if
+        it has no such limit.  A law whose velocity command is clipped cannot follow a reference
+        faster than that: ``rtctl check`` compares the trajectory's peak speed with it."""
+        return None
+
+    def limit_counts(self) -> dict[str, list[int]]:
+        """The law's own limits that can bind, each by its config key (below ``controller.joints[i]``):
+        per joint, the steps since the last :meth:`reset` at that limit (the run's summary reports
+        them).  Counted by the kernels, read after the run.  Default: no such limit."""
+        return {}

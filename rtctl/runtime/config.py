@@ -74,10 +74,19 @@ class WatchdogConfig:
                                                  "old rule: this many periods in a row late or skipped fault",
                                           ge=0, le=10**9)
     # <= 1e7 s, loop.duration's own bound: longer is never reached (and overflowed the tick count)
-    saturation_time: float = param(0.5, doc="a joint commanded at its torque limit this long raises the action",
-                                   unit="s", gt=0, le=1e7)
-    saturation_action: str = param("warn", doc="what long saturation does", choices=("warn", "fault"))
-    max_tracking_error: tuple[float, ...] = param((), doc="per joint bound on |q_ref - q|; empty: no bound",
+    saturation_time: float = param(0.5, doc="a joint commanded at its torque limit this long in a row raises the "
+                                           "action", unit="s", gt=0, le=1e7)
+    # The window rule catches what the in-a-row rule cannot: a torque chattering on and off the limit (one
+    # tick of actuation delay: 46 % / 68 % of ticks at the limit, never saturation_time in a row).
+    # <= 60 s: its ring is one byte per joint per tick of the window (60 s at 0.1 ms: 600 kB a joint)
+    saturation_window: float = param(1.0, doc="the sliding window of the saturation fraction: the commands of "
+                                              "the last this long", unit="s", gt=0, le=60.0)
+    saturation_fraction: float = param(0.2, doc="a joint commanded at its torque limit in more than this share of "
+                                                "the window's commands, in a row or not, raises the action; 1: off",
+                                       gt=0, le=1.0)
+    saturation_action: str = param("warn", doc="what long saturation does (either rule)", choices=("warn", "fault"))
+    max_tracking_error: tuple[float, ...] = param((), doc="per joint bound on |q_ref - q|, watched from the first "
+                                                          "tick the joint is within it; empty: no bound",
                                                   unit="rad", gt=0, le=100.0)
     stale_ticks: int = param(3, doc="a joint whose reading's timestamp has not advanced for this many ticks faults; "
                                     "until then it keeps its last command (1: fault at the first stale reading)",

@@ -67,7 +67,7 @@ from rtctl.runtime.output import emit
 from rtctl.runtime.progress import ProgressBar, wanted
 from rtctl.runtime.realtime import RealtimeSetup
 from rtctl.runtime.states import STATE_NAMES
-from rtctl.runtime.stats import TrackingStats
+from rtctl.runtime.stats import SAT, TrackingStats
 from rtctl.runtime.supervisor import Supervisor
 from rtctl.runtime.telemetry import TelemetryWriter
 from rtctl.runtime.watchdogs import Fault, Watchdogs
@@ -368,7 +368,7 @@ def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, gra
         "driver_counters": dict(parts.driver.counters),
         "warning_count": parts.watchdogs.warning_count,
         "overruns": parts.watchdogs.overruns,
-        "joints": loop.stats.joints(),
+        "joints": _joints(loop, parts.controller),
         "timing": loop.timing.summary(),
         "realtime": [{"item": g.item, "granted": g.granted, "detail": g.detail} for g in grants],
         "startup_s": result.first_tick_at - started,
@@ -381,3 +381,17 @@ def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, gra
         "clock": cfg.loop.clock,
         "warm_start": bool(load_weights),
     }
+
+
+def _joints(loop: Loop, controller: Controller) -> list[dict]:
+    """The statistics' figures per joint, and ``ticks_at_limit``: the ticks it spent at each limit that
+    can bind, ``torque_limit`` (commands at or beyond what the driver clamps them to, over the ticks the
+    statistics count) and the controller's own (:meth:`Controller.limit_counts`, by their keys: DNBS's
+    ``alpha.output_limit``, the velocity command, and ``u.output_limit``).  A clip that decides the
+    result shows here even where the torque never saturates."""
+    joints = loop.stats.joints()
+    own = controller.limit_counts()
+    for i, joint in enumerate(joints):
+        joint["ticks_at_limit"] = {"torque_limit": int(loop.stats.acc[i, SAT]),
+                                   **{key: counts[i] for key, counts in own.items()}}
+    return joints

@@ -16,8 +16,29 @@ Two checks a tick, on either side of the controller:
   reading 6229 rad); a speed beyond dq_max; an angle outside [q_min, q_max].
 - :meth:`Watchdogs.check_command`, on the controller's answer, before it is
   written: a non-finite torque, a tracking error beyond its bound, torque
-  saturation held for too long (a warning or a fault, by config), a
-  controller whose internal state went non-finite.
+  saturation (a warning or a fault, by config), a controller whose internal
+  state went non-finite.
+
+Torque saturation, two rules, per joint, on the command (at or beyond the
+torque limit the loop's clamp applies):
+
+- in a row: at the limit for ``saturation_time`` without a tick off it; trips
+  once per such stretch;
+- the window: at the limit in more than ``saturation_fraction`` of the last
+  ``saturation_window`` of commands (a ring of one byte per joint and command,
+  a running count: O(1) a tick), chattering included.  A torque on and off
+  the limit every other tick (one tick of actuation delay: 46 % / 68 % of
+  ticks at the limit for ten minutes) never trips the first rule, and trips
+  this one.  Once tripped it is quiet until the joint's count falls to half
+  the trip level, so a joint that stays there is one warning, not one a tick.
+  The window counts commands, not periods: after skipped periods it spans a
+  little more time.
+
+The tracking error: ``|q_ref - q|`` beyond ``max_tracking_error`` faults, for a
+joint once it has been within its bound (from its first tick, on the paper's
+experiment and after any approach, which start on the measured pose): a step
+experiment (``motion.start: step``) begins farther off than any bound that
+catches a lost joint, and is watched from when it has arrived.
 
 :data:`CUT_AT_ONCE` names the faults that make control meaningless (the loop
 cuts the torque at once whatever safe_stop.on_fault says); the others may be
@@ -91,8 +112,15 @@ class Fault:
         return f"{self.reason}{where} at tick {self.tick} (t = {self.t:.4f} s): {self.detail}"
 
 
-NONFINITE, SATURATED, BELOW, ABOVE, SPEED, TRACKING, STALE, JUMP = 1, 2, 3, 4, 5, 6, 7, 8
+NONFINITE, SATURATED, BELOW, ABOVE, SPEED, TRACKING, STALE, JUMP, SATURATED_WINDOW = 1, 2, 3, 4, 5, 6, 7, 8, 9
 MAX_WARNINGS_KEPT = 100
+# Per joint state of _check_command (an int64 row each): ticks in a row at the limit, commands at the
+# limit in the window, the window rule tripped (quiet until re-armed), the tracking bound armed.
+IN_ROW, IN_WINDOW, WINDOW_TRIPPED, TRACKING_ARMED = 0, 1, 2, 3
+JOINT_STATE = 4
+# The rules' numbers and the ring's cursor (one int64 array): ticks in a row that trip, the window's
+# count that trips (more than this), the count that re-arms it, the ring's next row.
+RULE_IN_ROW, RULE_WINDOW, RULE_REARM, RULE_CURSOR = 0, 1, 2, 3
 
 
 @njit(cache=True)
@@ -102,20 +130,22 @@ def _check_measurement(q, dq, stamp, q_prev, stamp_prev, stale, limits, margin, 
 
     Per joint: ``stale`` counts the ticks in a row its stamp has not advanced; ``q_prev`` and
     ``stamp_prev`` are its last reading (``first``: there is none); ``elapsed`` (s) is the loop's
-    time since then.
+    time since then.  A fresh reading after stale ones may have moved over all of their ticks too.
     """
     code = 0
     for i in range(q.shape[0]):
+        span = elapsed
         if not first and stamp[i] == stamp_prev[i]:
             stale[i] += 1
         else:
+            span = elapsed * (1 + stale[i])
             stale[i] = 0
         if code == 0:
             if not (np.isfinite(q[i]) and np.isfinite(dq[i])):
                 code = JUMP * 1000 + i + 1
             elif stale[i] >= stale_ticks:
                 code = STALE * 1000 + i + 1
-            elif not first and abs(q[i] - q_prev[i]) > margin * limits[i, 2] * elapsed + quantum[i]:
+            elif not first and abs(q[i] - q_prev[i]) > margin * limits[i, 2] * span + quantum[i]:
                 code = JUMP * 1000 + i + 1
             elif abs(dq[i]) > limits[i, 2]:
                 code = SPEED * 1000 + i + 1
@@ -127,25 +157,43 @@ def _check_measurement(q, dq, stamp, q_prev, stamp_prev, stale, limits, margin, 
 
 
 @njit(cache=True)
-def _check_command(q, ref, tau_cmd, e_max, limit, sat_ticks, sat_limit_ticks):
-    """0 if healthy, else kind * 1000 + joint (from 1), worst first.
+def _check_command(q, ref, tau_cmd, bounds, state, ring, rules):
+    """0 if healthy, else kind * 1000 + joint (from 1), worst first (module doc).
 
-    Saturation: sat_ticks counts, per joint, the ticks in a row commanded at
-    or beyond the limit; it trips once, on the tick it reaches sat_limit_ticks.
+    Per joint, ``bounds`` (N, 2) the tracking error bound and the torque limit, ``state`` (N,
+    JOINT_STATE); ``ring`` (window, N) 1 where that command was at or beyond the limit; ``rules``
+    (RULE_*) the trip levels and the ring's cursor.  All updated in place.  The in-a-row rule trips
+    once, on the tick it reaches its count; the window rule on the first tick past its level when
+    no other joint's code was taken that tick (else on a later one).
     """
     code = 0
+    at = rules[RULE_CURSOR]
     for i in range(q.shape[0]):
         tau = tau_cmd[i]
         if not np.isfinite(tau):
             return NONFINITE * 1000 + i + 1
-        if abs(ref[i, 0] - q[i]) > e_max[i]:
-            return TRACKING * 1000 + i + 1
-        if abs(tau) >= limit[i]:
-            sat_ticks[i] += 1
-            if sat_ticks[i] == sat_limit_ticks and code == 0:
+        if abs(ref[i, 0] - q[i]) > bounds[i, 0]:
+            if state[i, TRACKING_ARMED]:
+                return TRACKING * 1000 + i + 1
+        else:
+            state[i, TRACKING_ARMED] = 1
+        saturated = 1 if abs(tau) >= bounds[i, 1] else 0
+        if saturated:
+            state[i, IN_ROW] += 1
+            if state[i, IN_ROW] == rules[RULE_IN_ROW] and code == 0:
                 code = SATURATED * 1000 + i + 1
         else:
-            sat_ticks[i] = 0
+            state[i, IN_ROW] = 0
+        count = state[i, IN_WINDOW] + saturated - ring[at, i]
+        state[i, IN_WINDOW] = count
+        ring[at, i] = saturated
+        if state[i, WINDOW_TRIPPED]:
+            if count <= rules[RULE_REARM]:
+                state[i, WINDOW_TRIPPED] = 0
+        elif count > rules[RULE_WINDOW] and code == 0:
+            state[i, WINDOW_TRIPPED] = 1
+            code = SATURATED_WINDOW * 1000 + i + 1
+    rules[RULE_CURSOR] = at + 1 if at + 1 < ring.shape[0] else 0
     return code
 
 
@@ -165,7 +213,11 @@ class Watchdogs:
         if cfg.max_tracking_error and len(cfg.max_tracking_error) != n:
             raise ConfigError(f"watchdogs.max_tracking_error: {len(cfg.max_tracking_error)} values given, "
                               f"the robot has {n} joints")
-        self.e_max = np.array(cfg.max_tracking_error) if cfg.max_tracking_error else np.full(n, np.inf)
+        # one array (a kernel argument fewer a tick): the tracking bound, the torque limit; their names are views
+        self.bounds = np.zeros((n, 2))
+        self.bounds[:, 0] = cfg.max_tracking_error if cfg.max_tracking_error else np.inf
+        self.bounds[:, 1] = self.limit
+        self.e_max = self.bounds[:, 0]
         counts = np.full(n, 2.0 ** 32) if encoder_counts is None else np.asarray(encoder_counts, dtype=float)
         self.quantum = 2.0 * 2.0 * np.pi / counts
         self.jump_margin = jump_margin
@@ -173,8 +225,13 @@ class Watchdogs:
         self.stamp_prev = np.zeros(n)
         self.stale = np.zeros(n, dtype=np.int64)
         self.first = True
-        self.sat_ticks = np.zeros(n, dtype=np.int64)
-        self.sat_limit_ticks = max(1, int(round(cfg.saturation_time / period)))
+        self.state = np.zeros((n, JOINT_STATE), dtype=np.int64)
+        self.window_ticks = max(1, int(round(cfg.saturation_window / period)))
+        self.ring = np.zeros((self.window_ticks, n), dtype=np.uint8)
+        self.rules = np.zeros(4, dtype=np.int64)
+        self.rules[RULE_IN_ROW] = max(1, int(round(cfg.saturation_time / period)))
+        self.rules[RULE_WINDOW] = math.floor(cfg.saturation_fraction * self.window_ticks + 1e-9)
+        self.rules[RULE_REARM] = self.rules[RULE_WINDOW] // 2
         self.gap_periods = command_gap_periods(cfg.max_command_gap, period)
         self.overrun_level = 0
         self.overruns_in_row = 0      # only for the deprecated max_consecutive_overruns
@@ -188,13 +245,16 @@ class Watchdogs:
         zeros, counts = np.zeros(n), np.zeros(n, dtype=np.int64)
         _check_measurement(zeros, zeros, zeros, zeros.copy(), zeros.copy(), counts, self.joint_limits,
                            self.jump_margin, self.quantum, True, self.cfg.stale_ticks, self.period)
-        _check_command(zeros, np.zeros((n, 4)), zeros, self.e_max, self.limit, counts.copy(), self.sat_limit_ticks)
+        _check_command(zeros, np.zeros((n, 4)), zeros, self.bounds, self.state.copy(), self.ring.copy(),
+                       self.rules.copy())
 
     def resume(self) -> None:
         """The drives are enabled (again): what was counted while they were off does not carry over."""
         self.first = True
         self.stale[:] = 0
-        self.sat_ticks[:] = 0
+        self.state[:] = 0
+        self.ring[:] = 0
+        self.rules[RULE_CURSOR] = 0
         self.overrun_level = 0
         self.overruns_in_row = 0
 
@@ -216,7 +276,7 @@ class Watchdogs:
     def check_command(self, k: int, t: float, meas, ref: np.ndarray, tau_cmd: np.ndarray,
                       controller) -> Fault | None:
         """Checks on the controller's answer, before it is written (module doc)."""
-        code = _check_command(meas.q, ref, tau_cmd, self.e_max, self.limit, self.sat_ticks, self.sat_limit_ticks)
+        code = _check_command(meas.q, ref, tau_cmd, self.bounds, self.state, self.ring, self.rules)
         if code:
             fault = self._explain(code, k, t, meas, ref, tau_cmd)
             if fault.reason != "saturation" or self.cfg.saturation_action == "fault":
@@ -238,6 +298,12 @@ class Watchdogs:
         if kind == SATURATED:
             return Fault("saturation", k, t, f"commanded at its {self.limit[i]:g} Nm limit for "
                          f"{self.cfg.saturation_time:g} s", j)
+        if kind == SATURATED_WINDOW:
+            count = self.state[i, IN_WINDOW]
+            return Fault("saturation", k, t, f"commanded at its {self.limit[i]:g} Nm limit in {count} of the last "
+                         f"{self.window_ticks} commands ({count / self.window_ticks:.1%} of "
+                         f"{self.cfg.saturation_window:g} s), more than watchdogs.saturation_fraction "
+                         f"{self.cfg.saturation_fraction:g}", j)
         if kind == BELOW:
             return Fault("joint_limit", k, t, f"angle {meas.q[i]:.4f} rad below q_min {lim[0]:g}", j)
         if kind == ABOVE:

@@ -30,6 +30,12 @@ Each candidate's score is a line on the ``progress`` stream (stderr), in the
 order drawn; on a terminal one more line below them counts the candidates
 evaluated, redrawn as each worker's result arrives, with the time left
 (:class:`rtctl.runtime.progress.Counter`), and is cleared at the end.
+
+``rtctl tune --engine optuna`` searches the same space with the same score
+(:func:`score_summaries`, scenario by scenario: :func:`run_scenario`) through
+Optuna, a study in a database that several processes and machines share:
+:mod:`rtctl.tools.tune_optuna`.  Both engines write the profile with
+:func:`write_profile`.
 """
 from __future__ import annotations
 
@@ -46,7 +52,7 @@ import yaml
 
 from rtctl.model.errors import ConfigError, RtctlError
 from rtctl.model.schema import build, param
-from rtctl.runtime.config import Source, load_run, read_yaml, yaml_number
+from rtctl.runtime.config import Source, load_run, parse_yaml, read_yaml, yaml_number
 from rtctl.runtime.progress import Counter
 
 FAULT_PENALTY = 10.0
@@ -114,6 +120,12 @@ def _from_unit(r: Range, u: float) -> float:
     u = min(1.0, max(0.0, u))
     value = 10 ** (math.log10(r.low) + u * (math.log10(r.high) - math.log10(r.low))) if r.log else \
         r.low + u * (r.high - r.low)
+    return rounded(r, value)
+
+
+def rounded(r: Range, value: float) -> float:
+    """The value a candidate is run with and written as: an integer, or 6 significant digits (what
+    a profile can show); both engines evaluate exactly what they write."""
     return float(round(value)) if r.integer else float(f"{value:.6g}")
 
 
@@ -152,21 +164,27 @@ def overrides_for(profile: str, candidate: dict) -> list[str]:
     return [f"controller={profile}"] + [f"controller.{k}={yaml_number(v)}" for k, v in candidate.items()]
 
 
+def run_scenario(run_file: Path, base_sets: list[str], space: Space, candidate: dict, sets: list[str]) -> dict:
+    """One scored run of ``candidate`` on one scenario: the run's whole summary (its ``faults`` and
+    ``joints`` are what :func:`score_summaries` reads)."""
+    from rtctl.runtime import runner
+    overrides = [*overrides_for(space.profile, candidate), *base_sets, f"driver.backend={space.backend}", *sets]
+    cfg = runner.with_overrides(load_run(run_file, overrides), space.duration)
+    return runner.execute(runner.build(cfg))
+
+
 def evaluate(job: tuple) -> tuple[float, dict]:
     """Score one candidate on every scenario (runs in a worker process)."""
-    from rtctl.runtime import runner
     run_file, base_sets, space, candidate = job
     summaries = {}
     for name, sets in space.scenarios.items():
-        overrides = [*overrides_for(space.profile, candidate), *base_sets, f"driver.backend={space.backend}", *sets]
-        cfg = runner.with_overrides(load_run(run_file, overrides), space.duration)
-        s = runner.execute(runner.build(cfg))
+        s = run_scenario(run_file, base_sets, space, candidate, sets)
         summaries[name] = {"faults": s["faults"], "joints": s["joints"]}
     return score_summaries(summaries), summaries
 
 
 # ---------------------------------------------------------------- search
-def _base_candidate(space: Space, run_file: Path, base_sets: list[str]) -> dict:
+def base_candidate(space: Space, run_file: Path, base_sets: list[str]) -> dict:
     """The base profile's own values of the searched keys (clamped into their ranges)."""
     cfg = load_run(run_file, [f"controller={space.profile}", *base_sets])
     out = {}
@@ -183,7 +201,7 @@ def search(run_file: Path, space_file: Path, base_sets: list[str], seed: int, jo
     space = load_space(space_file)
     budget = budget or space.budget
     rng = np.random.default_rng(seed)
-    candidates = [_base_candidate(space, run_file, base_sets)]
+    candidates = [base_candidate(space, run_file, base_sets)]
     tried: list[dict] = []
     best = None
     started = time.monotonic()
@@ -207,7 +225,7 @@ def search(run_file: Path, space_file: Path, base_sets: list[str], seed: int, jo
                     if best is None or score < best["score"]:
                         best = entry
                     _report(counter, len(tried), budget, entry, best, time.monotonic() - started)
-    return {"space": str(space_file), "profile": space.profile, "seed": seed, "budget": budget,
+    return {"engine": "builtin", "space": str(space_file), "profile": space.profile, "seed": seed, "budget": budget,
             "scenarios": space.scenarios, "best": best, "tried": tried}
 
 
@@ -219,9 +237,19 @@ def _report(counter: Counter, i: int, budget: int, entry: dict, best: dict, elap
 
 
 def write_profile(result: dict, out_path: Path, command: str) -> None:
-    """The base profile with the best values put in, and a header saying how it was made."""
-    tree = read_yaml(Path(result["profile"]), (), Source())
-    for key, value in result["best"]["values"].items():
+    """The base profile with the best values put in, and a header saying how it was made (the
+    command; ``result["made"]``, lines from the engine, or the built-in search's seed and budget;
+    the best candidate's figures).
+
+    The base file's text is kept, its comments and layout included: only the tuned keys' scalars are
+    rewritten (:func:`_spliced`), and a header an earlier ``rtctl tune`` put on it is replaced.  Where
+    that cannot be done (a tuned key the file leaves to its default, or spells through an alias), the
+    profile is written from its values, without the comments, and the header says so.
+    """
+    base = Path(result["profile"])
+    best = result["best"]
+    tree = read_yaml(base, (), Source())
+    for key, value in best["values"].items():
         node, parts = tree, key.split(".")
         for part in parts[:-1]:
             node = node[int(part)] if part.isdigit() else node[part]
@@ -230,14 +258,61 @@ def write_profile(result: dict, out_path: Path, command: str) -> None:
             node[int(last)] = value
         else:
             node[last] = value
+    made = result.get("made") or [f"From {base.name}, seed {result['seed']}, {result['budget']} candidates, "
+                                  f"score {best['score']:.3f}"]
     figures = "; ".join(
         f"{name}: " + " / ".join(f"{j['rms']:.3g}" for j in s["joints"]) + (" FAULT" if s["faults"] else "")
-        for name, s in result["best"]["scenarios"].items())
-    header = (f"# Tuned by: {command}\n"
-              f"# From {Path(result['profile']).name}, seed {result['seed']}, {result['budget']} candidates, "
-              f"score {result['best']['score']:.3f}\n"
-              f"# RMS error per joint [rad] by scenario: {figures}\n")
+        for name, s in best["scenarios"].items())
+    body = _spliced(_without_tuned_header(base.read_text()), best["values"])
+    if body is None or parse_yaml(body, str(base), (), Source()) != tree:
+        made = [*made, f"(written from its values: the comments of {base.name} could not be kept)"]
+        body = yaml.safe_dump(tree, sort_keys=False, default_flow_style=None)
+    header = f"# Tuned by: {command}\n" + "".join(f"# {line}\n" for line in made) + \
+        f"# RMS error per joint [rad] by scenario: {figures}\n"
     try:
-        out_path.write_text(header + yaml.safe_dump(tree, sort_keys=False, default_flow_style=None))
+        out_path.write_text(header + body)
     except OSError as exc:
         raise RtctlError(f"{out_path}: cannot write the tuned profile: {exc}") from None
+
+
+def _without_tuned_header(text: str) -> str:
+    """``text`` without the header :func:`write_profile` wrote on it, if it has one (a tuned profile
+    tuned again gets the new header only)."""
+    lines = text.splitlines(keepends=True)
+    if lines and lines[0].startswith("# Tuned by: "):
+        for i, line in enumerate(lines):
+            if not line.startswith("#"):
+                break
+            if line.startswith("# RMS error per joint"):
+                return "".join(lines[i + 1:])
+    return text
+
+
+def _spliced(text: str, values: dict) -> str | None:
+    """``text`` (a profile's YAML) with the scalar at each dotted key of ``values`` rewritten to its
+    value, everything else as it was; None where a key does not lead to a scalar in the text.  The
+    caller checks the result reads back as intended (an aliased scalar would change in two places)."""
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)   # the pure-Python loader: marks count characters
+    except yaml.YAMLError:
+        return None
+    edits = []
+    for key, value in values.items():
+        node = root
+        for part in key.split("."):
+            node = _child(node, part)
+        if not isinstance(node, yaml.ScalarNode):
+            return None
+        edits.append((node.start_mark.index, node.end_mark.index, yaml_number(value)))
+    for start, end, new in sorted(edits, reverse=True):
+        text = text[:start] + new + text[end:]
+    return text
+
+
+def _child(node, part: str):
+    """The node under ``node`` at one part of a dotted key (a mapping's key, a list's index), or None."""
+    if isinstance(node, yaml.MappingNode):
+        return next((v for k, v in node.value if isinstance(k, yaml.ScalarNode) and k.value == part), None)
+    if isinstance(node, yaml.SequenceNode) and part.isdigit() and int(part) < len(node.value):
+        return node.value[int(part)]
+    return None

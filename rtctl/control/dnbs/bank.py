@@ -5,6 +5,7 @@ import numpy as np
 
 from rtctl.control.dnbs.honn import term_set
 from rtctl.control.dnbs.layout import (
+    HYPER_CLIPS,
     HYPER_LAST,
     HYPER_SAT,
     IN_OFFSET,
@@ -84,7 +85,7 @@ class Bank:
                                 np.inf if net.error_limit is None else net.error_limit,
                                 np.inf if net.output_limit is None else net.output_limit,
                                 _kappa(net, key), -1.0 if net.hold_band is None else net.hold_band,
-                                0.0, 0.0] for net, key in zip(nets, keys)])
+                                0.0, 0.0, 0.0] for net, key in zip(nets, keys)])
         self.last = self.hyper[:, HYPER_LAST:HYPER_LAST + 1]
         self.W = np.zeros((n, lmax))
         self.P = np.zeros((n, lmax, lmax))
@@ -101,6 +102,10 @@ class Bank:
             self.Q[i, :n_i] = np.where(constant, net.q, net.q if net.q_terms is None else net.q_terms)
             self.leak[i, :n_i] = np.where(constant, 0.0, net.leak_terms * period)
             self.bound[i, :n_i] = np.where(constant, np.inf, np.inf if net.bound_terms is None else net.bound_terms)
+
+    def clips(self) -> list[int]:
+        """Per joint, the steps since the last reset whose output was at its output limit."""
+        return [int(x) for x in self.hyper[:, HYPER_CLIPS]]
 
     def args(self):
         return self.L, self.W, self.P, self.E, self.X, self.hyper, self.N
@@ -121,6 +126,7 @@ class Bank:
         self.W[:] = self.W0
         self.last[:] = 0.0    # at rest on the reference: no error before tick 0
         self.hyper[:, HYPER_SAT] = 0.0
+        self.hyper[:, HYPER_CLIPS] = 0.0
         self.P[:] = 0.0
         for i in range(len(self.nets)):
             self.P[i, :self.L[i], :self.L[i]] = np.diag(self.P0[i, :self.L[i]])  # P(0) diagonal

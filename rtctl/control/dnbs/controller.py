@@ -148,3 +148,14 @@ class DNBS(Controller):
 
     def is_finite(self) -> bool:
         return banks_finite(self.alpha.W, self.alpha.P, self.u.W, self.u.P)
+
+    def velocity_limits(self) -> np.ndarray | None:
+        """alpha's output_limit per joint: alpha is the velocity command (eq. 24), clipped there."""
+        limits = np.array([np.inf if j.alpha.output_limit is None else j.alpha.output_limit
+                           for j in self.params.joints])
+        return limits if np.isfinite(limits).any() else None
+
+    def limit_counts(self) -> dict[str, list[int]]:
+        """alpha's and u's output limits, each if some joint sets it: the steps at it, per joint."""
+        return {f"{name}.output_limit": bank.clips() for name, bank in (("alpha", self.alpha), ("u", self.u))
+                if any(net.output_limit is not None for net in bank.nets)}

@@ -12,6 +12,7 @@ from numba import njit
 from rtctl.control.dnbs.ekf import ekf_update
 from rtctl.control.dnbs.honn import honn_features, honn_output
 from rtctl.control.dnbs.layout import (
+    HYPER_CLIPS,
     HYPER_ETA,
     HYPER_GAIN,
     HYPER_HOLD,
@@ -119,6 +120,7 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
     if train_first:
         _train(w1, P1, S1, e1, step1, Y1, N1, block1, hold)
     alpha = _clip(honn_output(w1, S1), Y1[HYPER_OUT])    # eq. 24
+    Y1[HYPER_CLIPS] += abs(_saturation(alpha, Y1[HYPER_OUT]))   # at its limit: counted (the run's summary)
     X2[IN_Z, 0] = x1
     X2[IN_Z, 1] = x2
     X2[IN_Z, 2] = alpha
@@ -132,6 +134,7 @@ def dnbs_joint_step(x1, x2, x1d, x1d_ahead, e2_sign, train_first, rate_ahead,
         _train(w1, P1, S1, e1, step1, Y1, N1, block1, hold)
         _train(w2, P2, S2, e2, 0.0, Y2, N2, block2, hold)
     Y2[HYPER_SAT] = _saturation(u, Y2[HYPER_OUT])
+    Y2[HYPER_CLIPS] += abs(Y2[HYPER_SAT])
     return u
 
 
@@ -144,7 +147,8 @@ def dnbs_step(q, dq, ref, tau, e2_sign, train_first, rate_ahead,
     is W1[i, :L1[i]], P1[i, :L1[i], :L1[i]], E1[i, :L1[i]], X1[i] (inputs:
     scale, offset, z, tanh), Y1[i] (hyperparameters [Q, R, eta, error gain,
     error rate / T, error limit, output limit, look-ahead step's kappa, hold
-    band], the last r and the output's saturation), N1[i, :, :L1[i]] (S, K,
+    band], the steps at the output limit, the last r and the output's
+    saturation), N1[i, :, :L1[i]] (S, K,
     Q's diagonal, leak and bound per node); the same for network 2.
     """
     for i in range(q.shape[0]):
