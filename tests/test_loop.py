@@ -103,3 +103,54 @@ def test_long_saturation_only_warns_by_default(tmp_path):
     assert summary["faults"] == []
     assert summary["warnings"][0]["reason"] == "saturation"
     assert summary["ticks"] == 200
+
+
+class StallingTime:
+    """Fake monotonic time for the real-time clock: sleeps advance it; ``stall_at`` tick's read stalls it."""
+
+    def __init__(self, period: float, stall_at: int, stall_periods: float):
+        self.now, self.period = 1000.0, period
+        self.reads, self.stall_at, self.stall = 0, stall_at, stall_periods * period
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.now += s
+
+    def on_read(self) -> None:
+        if self.reads == self.stall_at:
+            self.now += self.stall              # the machine stalls inside this tick
+        self.reads += 1
+
+
+def test_after_a_stall_the_reference_goes_on_from_where_it_was_not_from_the_wall_clock():
+    """Tick 100 took 10.5 periods (26 ms: within max_command_gap): ticks 101-109 are skipped (the clock never
+    runs ticks in a burst). The arm was not controlled meanwhile, so the motion's clock waits for it: the
+    reference is the one 9 ticks behind the loop's, not the wall clock's, which would have jumped 9 ticks ahead
+    and had the controller catch up at full torque."""
+    from rtctl.runtime.clock import RealtimeClock
+    cfg = load_run(DEFAULT, ["driver.backend=analytic", "loop.duration=1.0"])
+    parts = runner.build(cfg)
+    period = cfg.loop.period
+    fake = StallingTime(period, stall_at=100, stall_periods=10.5)
+    read = parts.driver.read
+
+    def stalling_read(meas):
+        fake.on_read()
+        read(meas)
+
+    parts.driver.read = stalling_read
+    loop = runner.make_loop(parts, RealtimeClock(period, monotonic=fake.monotonic, sleep=fake.sleep))
+    parts.driver.open()
+    parts.driver.enable()
+    try:
+        loop.warmup()
+        loop.run(200)
+    finally:
+        parts.driver.close()
+    assert loop.fault is None
+    assert loop.lag == 9 and loop.ticks == 191
+    expected = np.zeros_like(loop.ref)
+    parts.trajectory.evaluate(199 - 9, expected)      # the paper's run starts on its trajectory: no approach
+    np.testing.assert_array_equal(loop.ref, expected)

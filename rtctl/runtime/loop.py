@@ -7,8 +7,12 @@ Every tick k, in this order:
      implausible reading, speed and joint limits);
   3. act on what came in: the first tick's start (motion.start), an operator's
      command (the mailbox), a stop request (a signal);
-  4. evaluate the reference for tick k (rtctl.runtime.motion: a hold, a
-     profile, the trajectory);
+  4. evaluate the reference (rtctl.runtime.motion: a hold, a profile, the
+     trajectory) for the motion's tick: k less the periods the loop skipped
+     (``lag``), so that after a stall the reference goes on from where it was
+     instead of jumping ahead by the stall (which the arm, not controlled
+     meanwhile, did not follow: the controller would slam the torque to catch
+     up);
   5. compute the torque command (the controller; a joint whose reading is stale,
      but not yet for watchdogs.stale_ticks, keeps its last command) and check it (the watchdogs:
      a non-finite torque, the tracking error, a long-saturated command, a
@@ -238,6 +242,7 @@ class Loop:
         self.started = False
         self.ref_tick = -1          # the tick self.ref was evaluated for: a transition starts from it
         self.periods = 1            # periods since the last tick (more after skipped ones)
+        self.lag = 0                # periods skipped so far: the motion's tick is k - lag
         self.signals_seen = 0
         self.stop_began = 0         # tick the controlled stop began
         self.rest = 0               # ticks in a row every joint was at rest, while stopping
@@ -291,6 +296,7 @@ class Loop:
                 break
             if skipped:
                 self.driver.periods_skipped(skipped)
+                self.lag += skipped
             self.periods = skipped + 1
             start = clock.now()
             self.tick(k)
@@ -325,8 +331,9 @@ class Loop:
             self._command(k, t)
         if self.requests.count > self.signals_seen:
             self._on_signal(k, t)
-        self.motion.evaluate(k, ref)
-        self.ref_tick = k
+        m = k - self.lag
+        self.motion.evaluate(m, ref)
+        self.ref_tick = m
         if self.state == APPROACH and self.motion.mode == TRAJECTORY:
             self.state = RUN
         if self.state in ENABLED:
@@ -350,11 +357,12 @@ class Loop:
         self.started = True
         if self.state not in ENABLED:          # tick 0's measurement faulted
             return
+        m = k - self.lag
         self.motion.hold(self.meas.q)
-        self.motion.evaluate(k, self.ref)      # the reference "before" tick 0: the measured pose
-        self.ref_tick = k - 1
+        self.motion.evaluate(m, self.ref)      # the reference "before" tick 0: the measured pose
+        self.ref_tick = m - 1
         if self.life.start == "step":
-            self.motion.play(k)
+            self.motion.play(m)
             self.state = RUN
         elif self.life.start == "run":
             self._approach_trajectory(k, None)
@@ -363,13 +371,14 @@ class Loop:
         """Approach the trajectory's start from the reference held, then run it; False if the
         limits allow no approach.  Within motion.tolerance of a start at rest, no approach."""
         traj = trajectory or self.motion.trajectory
+        m = k - self.lag
         traj.evaluate(0, self.ref)
         if not _offset(self.meas.q, self.ref, self.life.tolerance):
-            self.motion.play(k, traj)
+            self.motion.play(m, traj)
             self.state = RUN
             return True
-        self.motion.evaluate(k - 1, self.ref)  # back to the held reference
-        if self.motion.approach(k - 1, self.ref, trajectory=traj) < 0.0:
+        self.motion.evaluate(m - 1, self.ref)  # back to the held reference
+        if self.motion.approach(m - 1, self.ref, trajectory=traj) < 0.0:
             return False
         self.state = APPROACH
         return True
@@ -496,7 +505,7 @@ class Loop:
         """START, MOVE or PLAY from a hold at rest (self.ref is tick k - 1's, the held pose): approach
         the target from it."""
         if kind == mb.MOVE:
-            self.motion.approach(k - 1, self.ref, target=self.mailbox.pose)
+            self.motion.approach(k - self.lag - 1, self.ref, target=self.mailbox.pose)
             self.state = APPROACH
             return mb.ACCEPTED
         trajectory = self.mailbox.trajectory if kind == mb.PLAY else self.motion.configured
@@ -516,8 +525,8 @@ class Loop:
         self.clock.resume(k)            # enabling took time the deadlines must not count
         self.watchdogs.resume()
         self.motion.hold(self.meas.q)   # this tick's reading (a driver that can enable again reads when off)
-        self.motion.evaluate(k - 1, self.ref)
-        self.ref_tick = k - 1
+        self.motion.evaluate(k - self.lag - 1, self.ref)
+        self.ref_tick = k - self.lag - 1
         self.action = None
         self.state = HOLD
         return mb.ACCEPTED

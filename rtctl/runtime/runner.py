@@ -368,6 +368,8 @@ def _summary(parts: Parts, result, loop: Loop, started: float, load_weights, gra
         "driver_counters": dict(parts.driver.counters),
         "warning_count": parts.watchdogs.warning_count,
         "overruns": parts.watchdogs.overruns,
+        # the periods the loop skipped (stalls), by which the reference waited for the arm (rtctl.runtime.loop)
+        "reference_lag_s": loop.lag * period if loop is not None else 0.0,
         "joints": _joints(loop, parts.controller),
         "timing": loop.timing.summary(),
         "realtime": [{"item": g.item, "granted": g.granted, "detail": g.detail} for g in grants],
