@@ -31,6 +31,18 @@ RTCTL = [str(Path(sys.executable).with_name("rtctl"))]
 # The udp_multicast group of every test and demo file: interface-local (scope 1), so the kernel
 # loops it back and never puts a frame on a network link.
 LOCAL_GROUP = "ff01::7279:6374:6c"
+# A tuning space small enough for a test: two parameters of the PID profile, two scenarios, 0.5 s runs
+TUNE_SPACE = f"""\
+controller: {CONFIG}/controllers/pid.yaml
+duration: 0.5
+budget: 5
+scenarios:
+  paper: []
+  payload: [robot.payload=1.0]
+parameters:
+  kp.0: {{low: 1.0e+4, high: 1.0e+5, log: true}}
+  kd.1: {{low: 1.0, high: 20.0}}
+"""
 
 
 def arm_a_robot() -> Robot:

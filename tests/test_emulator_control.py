@@ -354,7 +354,7 @@ def test_a_client_that_sends_no_complete_line_is_refused_and_dropped(folder):
             s.sendall(b'{"command": ')
             reply = json.loads(s.recv(65536))
         assert reply["ok"] is False and "no complete request line" in reply["error"]
-        assert server.counters()["dropped"] == 1
+        assert wait_for(lambda: server.counters()["dropped"] == 1)     # counted once the reply has gone out
 
 
 def as_user(path: Path, uid: int, data: bytes) -> dict:

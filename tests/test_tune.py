@@ -10,20 +10,12 @@ from rtctl.model.errors import ConfigError
 from rtctl.runtime.config import load_run
 from rtctl.tools.tune import load_space, search, write_profile
 
+from support import TUNE_SPACE
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT = REPO / "config" / "default.yaml"
 
-SPACE = f"""\
-controller: {REPO}/config/controllers/pid.yaml
-duration: 0.5
-budget: 5
-scenarios:
-  paper: []
-  payload: [robot.payload=1.0]
-parameters:
-  kp.0: {{low: 1.0e+4, high: 1.0e+5, log: true}}
-  kd.1: {{low: 1.0, high: 20.0}}
-"""
+SPACE = TUNE_SPACE
 
 
 @pytest.fixture

@@ -20,22 +20,12 @@ from rtctl.runtime.config import load_run
 from rtctl.tools.tune import write_profile
 from rtctl.tools.tune_optuna import default_storage, shown_storage, tune
 
-from support import RTCTL, wait_for
+from support import RTCTL, TUNE_SPACE, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT = REPO / "config" / "default.yaml"
 
-SPACE = f"""\
-controller: {REPO}/config/controllers/pid.yaml
-duration: 0.5
-budget: 6
-scenarios:
-  paper: []
-  payload: [robot.payload=1.0]
-parameters:
-  kp.0: {{low: 1.0e+4, high: 1.0e+5, log: true}}
-  kd.1: {{low: 1.0, high: 20.0}}
-"""
+SPACE = TUNE_SPACE.replace("budget: 5", "budget: 6")
 # Most of this range saturates joint 1; the first scenario faults on it (the watchdog's action)
 FAULTING = SPACE.replace("paper: []", "strict: [watchdogs.saturation_action=fault]").replace(
     "low: 1.0e+4, high: 1.0e+5", "low: 1.0e+4, high: 1.0e+8").replace("budget: 6", "budget: 10")

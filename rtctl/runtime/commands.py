@@ -270,6 +270,37 @@ def peer_allowed(uid: int, gid: int, groups: tuple[int, ...]) -> bool:
 
 
 # ====================================================================== the daemon's side
+def next_request(buf: bytearray, chunk: bytes) -> tuple[str, bytes | str | None]:
+    """One step of reading a one-line request, shared by every socket of ours that takes one: ``chunk``
+    just received (b"": the client shut its side) is added to ``buf``.  Returns ("line", the request),
+    ("refuse", why), ("drop", None: shut before sending anything) or ("more", None)."""
+    if not chunk:
+        return ("line", bytes(buf)) if buf else ("drop", None)
+    buf += chunk
+    end = buf.find(b"\n")
+    if end >= 0:
+        if buf[end + 1:].strip():
+            return "refuse", "more than one line (one request per connection)"
+        return "line", bytes(buf[:end])
+    if len(buf) >= MAX_REQUEST:
+        return "refuse", f"the request is over {MAX_REQUEST} bytes"
+    return "more", None
+
+
+class ReplyTally:
+    """What a one-line request server did with its connections, over its life."""
+
+    answered = refused = dropped = 0
+
+    def tally(self, reply: dict, sent: bool, dropped: bool = False) -> None:
+        if dropped or not sent:
+            self.dropped += 1
+        elif reply["ok"]:
+            self.answered += 1
+        else:
+            self.refused += 1
+
+
 @dataclass
 class _Client:
     conn: socket.socket
@@ -282,7 +313,7 @@ class _Client:
     what: str = ""                                # the command, for the log
 
 
-class CommandServer:
+class CommandServer(ReplyTally):
     """The command socket at ``path``, posting into ``mailbox`` (module docstring).
 
     ``robot`` (its joint count and limits) and ``period`` (s) validate moves and
@@ -300,7 +331,6 @@ class CommandServer:
         self.state, self.fault, self.snapshot, self.log, self.clock = state, fault, snapshot, log, clock
         self.max_clients, self.per_poll = max_clients, per_poll
         self.read_deadline, self.answer_deadline = read_deadline, answer_deadline
-        self.answered = self.refused = self.dropped = 0    # replies and connections, over the server's life
         self.clients: dict[int, _Client] = {}
         self.withdrawn: _Client | None = None              # a withdrawn command the loop has not answered
         self._served_at = -math.inf
@@ -408,23 +438,14 @@ class CommandServer:
             self._drop(client)
             return
         if chunk is not None:
-            if not chunk:                         # the client shut its side: what came is the request
-                if client.buf:
-                    self._request(client, bytes(client.buf), now)
-                else:
-                    self._drop(client)
-                return
-            client.buf += chunk
-            end = client.buf.find(b"\n")
-            if end >= 0:
-                if client.buf[end + 1:].strip():
-                    self._finish(client, self._refusal("refused: more than one line (one request per "
-                                                       "connection)"))
-                else:
-                    self._request(client, bytes(client.buf[:end]), now)
-                return
-            if len(client.buf) >= MAX_REQUEST:
-                self._finish(client, self._refusal(f"refused: the request is over {MAX_REQUEST} bytes"))
+            step, what = next_request(client.buf, chunk)
+            if step == "line":
+                self._request(client, what, now)
+            elif step == "drop":
+                self._drop(client)
+            elif step == "refuse":
+                self._finish(client, self._refusal(f"refused: {what}"))
+            if step != "more":
                 return
         if now - client.opened >= self.read_deadline:
             self._finish(client, self._refusal(f"refused: no complete request line within "
@@ -538,12 +559,7 @@ class CommandServer:
         """One non-blocking send of ``reply``, then close; counted (a reply it cannot take: dropped)."""
         with conn:
             sent = send_now(conn, encode(reply))
-        if dropped or not sent:
-            self.dropped += 1
-        elif reply["ok"]:
-            self.answered += 1
-        else:
-            self.refused += 1
+        self.tally(reply, sent, dropped)
 
 
 def encode(reply: dict) -> bytes:

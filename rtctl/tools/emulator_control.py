@@ -61,7 +61,15 @@ from dataclasses import dataclass, field, fields
 from rtctl import __version__
 from rtctl.model.errors import RtctlError
 from rtctl.model.schema import build, printable
-from rtctl.runtime.commands import MAX_REQUEST, no_constant, no_duplicates, peer_credentials, shown
+from rtctl.runtime.commands import (
+    MAX_REQUEST,
+    ReplyTally,
+    next_request,
+    no_constant,
+    no_duplicates,
+    peer_credentials,
+    shown,
+)
 from rtctl.runtime.jsonfile import json_safe
 from rtctl.runtime.unixsocket import ListeningSocket, check_timeout, connect, read_line
 
@@ -152,7 +160,7 @@ class _Client:
     buf: bytearray = field(default_factory=bytearray)
 
 
-class ControlServer:
+class ControlServer(ReplyTally):
     """The control socket at ``path`` for ``emulator`` (module docstring), served by a thread of its own
     between :meth:`start` and :meth:`close`; ``log(line)`` gets what ends the thread early.  Raises
     ConfigError if the socket cannot be made at ``path``."""
@@ -161,7 +169,6 @@ class ControlServer:
                  max_clients: int = MAX_CLIENTS):
         self.emulator, self.path, self.log = emulator, path, log
         self.read_deadline, self.max_clients = read_deadline, max_clients
-        self.answered = self.refused = self.dropped = 0    # over the server's life
         self.listener = ListeningSocket(path, KEY, NOUN)
         self.clients: dict[int, _Client] = {}
         self._wake, self._waker = socket.socketpair()
@@ -249,21 +256,13 @@ class ControlServer:
         except OSError:                           # reset by the client
             self._drop(client)
             return
-        if not chunk:                             # the client shut its side: what came is the request
-            if client.buf:
-                self._finish(client, self._answer(bytes(client.buf)))
-            else:
-                self._drop(client)
-            return
-        client.buf += chunk
-        end = client.buf.find(b"\n")
-        if end >= 0:
-            if client.buf[end + 1:].strip():
-                self._finish(client, refusal("more than one line (one request per connection)"))
-            else:
-                self._finish(client, self._answer(bytes(client.buf[:end])))
-        elif len(client.buf) >= MAX_REQUEST:
-            self._finish(client, refusal(f"the request is over {MAX_REQUEST} bytes"))
+        step, what = next_request(client.buf, chunk)
+        if step == "line":
+            self._finish(client, self._answer(what))
+        elif step == "drop":
+            self._drop(client)
+        elif step == "refuse":
+            self._finish(client, refusal(what))
 
     def _expire(self, now: float) -> None:
         for client in list(self.clients.values()):
@@ -298,12 +297,7 @@ class ControlServer:
                 sent = True
             except OSError:
                 sent = False
-        if dropped or not sent:
-            self.dropped += 1
-        elif reply["ok"]:
-            self.answered += 1
-        else:
-            self.refused += 1
+        self.tally(reply, sent, dropped)
 
 
 # ====================================================================== the client's side
