@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import queue
 import re
 from pathlib import Path
 
@@ -215,13 +216,48 @@ def test_an_eds_mismatch_exits_2_not_the_retried_3():
 
 
 # ---------------------------------------------------------------- the plan is the set-up's
+class SdoServerInMemory:
+    """The side of canopen's SdoClient the set-up uses (``responses``, ``send_request``, ``abort``,
+    ``RESPONSE_TIMEOUT``), each request answered at once by CiA 301's rules from ``drive``'s objects:
+    expedited downloads, expedited or segmented uploads."""
+
+    RESPONSE_TIMEOUT = 0.3
+
+    def __init__(self, drive: RecordingRemote):
+        self.drive, self.responses, self._segments = drive, queue.Queue(), b""
+
+    def send_request(self, request: bytes) -> None:
+        command, mux = request[0], bytes(request[1:4])
+        index, sub = int.from_bytes(mux[:2], "little"), mux[2]
+        if command & 0xE0 == 0x40:                        # initiate upload
+            raw = self.drive.upload(index, sub)
+            if len(raw) <= 4:
+                self._reply(bytes((0x43 | (4 - len(raw)) << 2,)) + mux + raw.ljust(4, b"\0"))
+            else:
+                self._segments = raw
+                self._reply(bytes((0x41,)) + mux + len(raw).to_bytes(4, "little"))
+        elif command & 0xE0 == 0x60:                      # upload segment, toggle in bit 4
+            part, self._segments = self._segments[:7], self._segments[7:]
+            last = 0 if self._segments else 1
+            self._reply(bytes(((command & 0x10) | (7 - len(part)) << 1 | last,)) + part.ljust(7, b"\0"))
+        elif command & 0xE0 == 0x20:                      # expedited download
+            self.drive.download(index, sub, bytes(request[4:8 - ((command >> 2) & 3)]))
+            self._reply(bytes((0x60,)) + mux + bytes(4))
+
+    def abort(self, code: int) -> None:
+        pass
+
+    def _reply(self, frame: bytes) -> None:
+        self.responses.put(frame)
+
+
 class RecordingRemote:
-    """A drive behind canopen's RemoteNode interface (``id``, ``sdo.upload`` / ``sdo.download``),
+    """A drive behind canopen's RemoteNode interface (``id``, ``sdo``: an SdoClient answered in memory),
     holding the EDS's default values, recording every SDO the set-up makes."""
 
     def __init__(self, d: DriveDictionary, values: dict):
         self.id = NODE
-        self.sdo = self
+        self.sdo = SdoServerInMemory(self)
         self.used: list[tuple[int, int, int, str]] = []
         self.raw: dict[tuple[int, int], bytes] = {}
         for (index, sub), value in values.items():

@@ -31,7 +31,7 @@ def test_the_shipped_campaigns_load_and_the_ci_one_has_every_kind_of_event_the_c
     for name in ("ci", "rig_1h", "real_drives"):
         campaign, _ = load_campaign(SOAK / f"{name}.yaml")
         kinds |= {p.event.do for p in schedule(campaign)} if name == "ci" else set()
-    assert {"start", "stop", "move", "reset", "restart", "sigkill", "sigterm", "cpu_hog", "emcy", "jump",
+    assert {"start", "stop", "move", "reset", "restart", "sigkill", "sigterm", "cpu_hog", "stall", "emcy", "jump",
             "stop_heartbeat"} <= kinds
 
 
@@ -174,6 +174,26 @@ def test_sigterm_ends_the_soak_early_with_the_report_of_what_ran_and_its_process
     for seg in report["segments"]:
         with pytest.raises(ProcessLookupError):
             os.kill(seg["pid"], 0)
+
+
+def test_a_stall_of_the_daemon_is_ridden_through_without_a_race_to_catch_up(tmp_path):
+    """SIGSTOP for 150 ms while the arm runs (the VM stalls a soak met: 60-146 ms, each then a speed_limit fault):
+    the emulated arm waits with its SYNCs, and the reference waits for it: the run goes on."""
+    done, report = run_soak(tmp_path, campaign_file(tmp_path, """
+        name: stall
+        run: RUN
+        duration: 16
+        window: 4
+        sample_every: 0.5
+        restart_sec: 0.5
+        bounds: {rss_mb_per_hour: 2000, fds_per_hour: 1000, threads_per_hour: 1000, latency_ratio: 1000,
+                 rms_ratio: 1000, warmup: 2}
+        events:
+          - {do: start, at: 1, expect: {state: run, within: 8000}}
+          - {do: stall, at: 10, duration: 0.15, expect: {state: run, within: 1200, throughout: true}}
+    """))
+    assert [e["ok"] for e in report["events"]] == [True, True], report["events"]
+    assert done.returncode == 0, done.stderr
 
 
 def test_the_mit_campaign_passes(tmp_path):

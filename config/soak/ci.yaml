@@ -29,6 +29,7 @@ bounds:
 events:
   - {do: start, at: 2, expect: {state: run, within: 8000}}          # approach, then the trajectory
   - {do: cpu_hog, at: 10, duration: 4, expect: {state: run, within: 1600, throughout: true}}   # a busy core
+  - {do: stall, at: 13, duration: 0.15, expect: {state: run, within: 800, throughout: true}}   # a VM stall
   - {do: emcy, at: 16, joint: 1, expect: {state: fault, fault: driver_fault, stop: sto, within: 80}}
   - {do: reset, at: 18, expect: {refused: true}}                     # a CAN drive's fault stays latched
   - {do: restart, at: 19, expect: {exit: 1, restart_state: hold}}    # exit 1: the fault was latched

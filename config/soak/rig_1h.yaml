@@ -32,6 +32,7 @@ events:
   - {do: hold, at: 150, expect: {state: hold, within: 2000}}
   - {do: move, at: 160, pose: [0.3, -0.4], expect: {state: hold, within: 8000}}
   - {do: start, at: 180, expect: {state: run, within: 8000}}
+  - {do: stall, at: 200, duration: 0.15, expect: {state: run, within: 2000, throughout: true}}  # a VM stall
   - {do: emcy, at: 240, jitter: 20, joint: 2, expect: {state: fault, fault: driver_fault, stop: sto, within: 80}}
   - {do: restart, at: 265, expect: {exit: 1, restart_state: hold}}
   - {do: start, at: 280, expect: {state: run, within: 8000}}

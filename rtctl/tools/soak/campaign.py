@@ -28,10 +28,11 @@ from rtctl.runtime.states import STATE_NAMES
 from rtctl.runtime.watchdogs import REASONS
 
 OPERATOR = ("hold", "start", "stop", "move", "reset", "play")       # rtctl ctl's commands
-PROCESS = ("sigterm", "sigkill", "restart", "cpu_hog")                # what happens to the processes
+PROCESS = ("sigterm", "sigkill", "restart", "cpu_hog", "stall")       # what happens to the processes
 DRIVE = ("drop_tpdo", "delay_tpdo", "stop_heartbeat", "emcy", "fault", "bus_off", "leave_operational",
          "short_tpdo", "refuse_enable", "jump", "stop_replying", "garbage_reply", "kill_drives")
 KINDS = OPERATOR + PROCESS + DRIVE
+STALL = 0.1                 # s: a stall's default, the VM stalls the soak has met (60-150 ms)
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,8 @@ class Event:
     jitter: float = param(0.0, doc="a seeded random delay of up to this much is added", unit="s", ge=0.0,
                           le=1e7)
     joint: int = param(1, doc="drive events: the joint whose drive misbehaves, from 1", ge=1, le=127)
-    duration: float = param(0.0, doc="drop_tpdo, short_tpdo, cpu_hog: how long (0: drop for ever, hog 10 s)",
+    duration: float = param(0.0, doc="drop_tpdo, short_tpdo, cpu_hog, stall: how long (0: drop for ever, hog "
+                                     "10 s, stall 0.1 s)",
                             unit="s", ge=0.0, le=1e7)
     parameter: float = param(0.0, doc="delay_tpdo: the delay (s); jump: the position step (rad, 0: 0.5)",
                              ge=0.0, le=10.0)
@@ -160,7 +162,8 @@ def schedule(c: Campaign) -> list[Planned]:
 
 def describe(e: Event) -> str:
     """The event in a few words, for the report and the log."""
-    extra = {"move": lambda: " " + " ".join(f"{q:g}" for q in e.pose), "play": lambda: f" {e.trajectory}"}
+    extra = {"move": lambda: " " + " ".join(f"{q:g}" for q in e.pose), "play": lambda: f" {e.trajectory}",
+             "stall": lambda: f" {e.duration or STALL:g} s"}
     if e.do in DRIVE:
         return f"{e.do} on joint {e.joint}"
     return e.do + extra.get(e.do, lambda: "")()

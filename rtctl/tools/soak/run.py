@@ -48,7 +48,7 @@ from rtctl.tools.emulator_control import ask
 from rtctl.tools.soak import analysis
 from rtctl.tools.soak.analysis import ENABLED_STATES
 from rtctl.tools.soak.busguard import check_bus_for_emulation
-from rtctl.tools.soak.campaign import OPERATOR, Campaign, Planned, describe, expected, load_campaign, schedule
+from rtctl.tools.soak.campaign import OPERATOR, STALL, Campaign, Planned, describe, expected, load_campaign, schedule
 
 # run in the soak's own folder, as systemd runs the unit outside any checkout: `python -m` puts the working
 # directory first on sys.path, and a checkout's rtctl/ is not the installed package (its drivers/ beside it)
@@ -96,7 +96,10 @@ class Soak:
         self.run_file = str((base / campaign.run).resolve())
         port = _private_port(self.run_file, list(campaign.overrides))
         self.own_port = bool(port)          # a free port picked here: nobody else is on that bus
-        self.overrides = list(campaign.overrides) + port
+        # every segment's recording is read at the end: the run file's retention (keep: 40 in the soak's files,
+        # for a robot PC) would delete the first ones of a long soak before then
+        keep = [] if any(o.startswith("telemetry.keep=") for o in campaign.overrides) else ["telemetry.keep=0"]
+        self.overrides = list(campaign.overrides) + port + keep
         cfg = load_run(self.run_file, self.overrides)
         self.bus = dict(getattr(cfg.driver.params, "bus", {}))
         self.period = cfg.loop.period
@@ -340,6 +343,10 @@ class Soak:
         if e.do == "cpu_hog":
             hog = subprocess.Popen([sys.executable, "-c", "while True: pass"], cwd=self.work)
             self.hogs.append((hog, self.now() + (e.duration or 10.0)))
+        elif e.do == "stall":                   # the machine stops the daemon a while, as a VM stall does
+            self.daemon.send_signal(signal.SIGSTOP)
+            time.sleep(e.duration or STALL)
+            self.daemon.send_signal(signal.SIGCONT)
         elif e.do == "sigterm":
             self.daemon.send_signal(signal.SIGTERM)
         elif e.do in ("sigkill", "restart"):
