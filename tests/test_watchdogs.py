@@ -159,6 +159,17 @@ def test_saturation_held_for_the_configured_time_warns_once(parts):
     assert [(w.reason, w.joint, w.tick) for w in wd.warnings] == [("saturation", 2, 9)]
 
 
+def test_saturation_is_judged_against_the_limit_the_driver_lowered_at_open(parts):
+    """A CiA 402 drive that cannot reach the robot's limit lowers the joint's torque_limit in place when the
+    bus opens, after the watchdogs were built: a command at the lowered limit is saturated."""
+    limit = LIMIT.copy()
+    wd = Watchdogs(WatchdogConfig(saturation_time=10 * T, saturation_action="warn"), limit, T)
+    limit[1] = 10.0                                 # the drive's 0x6072 allows the elbow 10 Nm, not 15
+    for k in range(30):
+        assert check(wd, k, np.array([0.0, -10.0]), parts) is None
+    assert [(w.reason, w.joint, w.tick) for w in wd.warnings] == [("saturation", 2, 9)]
+
+
 def test_saturation_that_ends_resets_its_timer(parts):
     wd = watchdogs(saturation_time=10 * T, saturation_action="fault")
     for k in range(30):

@@ -157,10 +157,10 @@ def _check_measurement(q, dq, stamp, q_prev, stamp_prev, stale, limits, margin, 
 
 
 @njit(cache=True)
-def _check_command(q, ref, tau_cmd, bounds, state, ring, rules):
+def _check_command(q, ref, tau_cmd, e_max, limit, state, ring, rules):
     """0 if healthy, else kind * 1000 + joint (from 1), worst first (module doc).
 
-    Per joint, ``bounds`` (N, 2) the tracking error bound and the torque limit, ``state`` (N,
+    Per joint, ``e_max`` the tracking error bound and ``limit`` the torque limit, ``state`` (N,
     JOINT_STATE); ``ring`` (window, N) 1 where that command was at or beyond the limit; ``rules``
     (RULE_*) the trip levels and the ring's cursor.  All updated in place.  The in-a-row rule trips
     once, on the tick it reaches its count; the window rule on the first tick past its level when
@@ -172,12 +172,12 @@ def _check_command(q, ref, tau_cmd, bounds, state, ring, rules):
         tau = tau_cmd[i]
         if not np.isfinite(tau):
             return NONFINITE * 1000 + i + 1
-        if abs(ref[i, 0] - q[i]) > bounds[i, 0]:
+        if abs(ref[i, 0] - q[i]) > e_max[i]:
             if state[i, TRACKING_ARMED]:
                 return TRACKING * 1000 + i + 1
         else:
             state[i, TRACKING_ARMED] = 1
-        saturated = 1 if abs(tau) >= bounds[i, 1] else 0
+        saturated = 1 if abs(tau) >= limit[i] else 0
         if saturated:
             state[i, IN_ROW] += 1
             if state[i, IN_ROW] == rules[RULE_IN_ROW] and code == 0:
@@ -213,11 +213,7 @@ class Watchdogs:
         if cfg.max_tracking_error and len(cfg.max_tracking_error) != n:
             raise ConfigError(f"watchdogs.max_tracking_error: {len(cfg.max_tracking_error)} values given, "
                               f"the robot has {n} joints")
-        # one array (a kernel argument fewer a tick): the tracking bound, the torque limit; their names are views
-        self.bounds = np.zeros((n, 2))
-        self.bounds[:, 0] = cfg.max_tracking_error if cfg.max_tracking_error else np.inf
-        self.bounds[:, 1] = self.limit
-        self.e_max = self.bounds[:, 0]
+        self.e_max = np.array(cfg.max_tracking_error) if cfg.max_tracking_error else np.full(n, np.inf)
         counts = np.full(n, 2.0 ** 32) if encoder_counts is None else np.asarray(encoder_counts, dtype=float)
         self.quantum = 2.0 * 2.0 * np.pi / counts
         self.jump_margin = jump_margin
@@ -245,7 +241,7 @@ class Watchdogs:
         zeros, counts = np.zeros(n), np.zeros(n, dtype=np.int64)
         _check_measurement(zeros, zeros, zeros, zeros.copy(), zeros.copy(), counts, self.joint_limits,
                            self.jump_margin, self.quantum, True, self.cfg.stale_ticks, self.period)
-        _check_command(zeros, np.zeros((n, 4)), zeros, self.bounds, self.state.copy(), self.ring.copy(),
+        _check_command(zeros, np.zeros((n, 4)), zeros, self.e_max, self.limit, self.state.copy(), self.ring.copy(),
                        self.rules.copy())
 
     def resume(self) -> None:
@@ -276,7 +272,8 @@ class Watchdogs:
     def check_command(self, k: int, t: float, meas, ref: np.ndarray, tau_cmd: np.ndarray,
                       controller) -> Fault | None:
         """Checks on the controller's answer, before it is written (module doc)."""
-        code = _check_command(meas.q, ref, tau_cmd, self.bounds, self.state, self.ring, self.rules)
+        # self.limit as the driver has it: a CiA 402 drive lowers it in place when the bus opens
+        code = _check_command(meas.q, ref, tau_cmd, self.e_max, self.limit, self.state, self.ring, self.rules)
         if code:
             fault = self._explain(code, k, t, meas, ref, tau_cmd)
             if fault.reason != "saturation" or self.cfg.saturation_action == "fault":
