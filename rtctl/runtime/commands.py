@@ -287,12 +287,40 @@ def next_request(buf: bytearray, chunk: bytes) -> tuple[str, bytes | str | None]
     return "more", None
 
 
-class ReplyTally:
-    """What a one-line request server did with its connections, over its life."""
+class LineServer:
+    """The reply side of a one-line request server (this command socket, the emulator's control socket):
+    its ``clients`` by file number, registered with its ``selector`` while it reads them, and what it did
+    with its connections over its life.  A server says how a reply goes out (:meth:`_send`) and which of
+    its clients the selector watches (:meth:`_watched`)."""
 
     answered = refused = dropped = 0
+    clients: dict
+    selector: selectors.BaseSelector
 
-    def tally(self, reply: dict, sent: bool, dropped: bool = False) -> None:
+    def _send(self, conn: socket.socket, data: bytes) -> bool:
+        """Send ``data`` on ``conn``: True if it went out."""
+        raise NotImplementedError
+
+    def _watched(self, client) -> bool:
+        return True
+
+    def _finish(self, client, reply: dict, dropped: bool = False) -> None:
+        """Send ``reply`` and close; ``dropped``: counted as a dropped connection even if it went out."""
+        if self._watched(client):
+            self.selector.unregister(client.conn)
+        del self.clients[client.conn.fileno()]
+        self._reply_and_close(client.conn, reply, dropped)
+
+    def _drop(self, client) -> None:
+        self.selector.unregister(client.conn)
+        del self.clients[client.conn.fileno()]
+        client.conn.close()
+        self.dropped += 1
+
+    def _reply_and_close(self, conn: socket.socket, reply: dict, dropped: bool = False) -> None:
+        """Send ``reply``, then close; counted (a reply that did not go out: dropped)."""
+        with conn:
+            sent = self._send(conn, encode(reply))
         if dropped or not sent:
             self.dropped += 1
         elif reply["ok"]:
@@ -313,7 +341,7 @@ class _Client:
     what: str = ""                                # the command, for the log
 
 
-class CommandServer(ReplyTally):
+class CommandServer(LineServer):
     """The command socket at ``path``, posting into ``mailbox`` (module docstring).
 
     ``robot`` (its joint count and limits) and ``period`` (s) validate moves and
@@ -412,7 +440,7 @@ class CommandServer(ReplyTally):
             if conn is None:
                 return
             if len(self.clients) >= self.max_clients:
-                self._send_and_close(conn, self._refusal(f"refused: busy: {self.max_clients} connections are "
+                self._reply_and_close(conn, self._refusal(f"refused: busy: {self.max_clients} connections are "
                                                          "open; try again"))
                 continue
             try:
@@ -422,7 +450,7 @@ class CommandServer(ReplyTally):
                 self.dropped += 1
                 continue
             if not peer_allowed(uid, gid, groups):
-                self._send_and_close(conn, {"ok": False, "message": f"refused: uid {uid} is not the daemon's "
+                self._reply_and_close(conn, {"ok": False, "message": f"refused: uid {uid} is not the daemon's "
                                                                     "user or in its group"})
                 continue
             client = _Client(conn, pid, uid, now)
@@ -542,24 +570,11 @@ class CommandServer(ReplyTally):
         return {"ok": False, "message": message, "state": STATE_NAMES[self.state()]}
 
     # -- replies ------------------------------------------------------------------------
-    def _finish(self, client: _Client, reply: dict, dropped: bool = False) -> None:
-        """Send ``reply`` and close; ``dropped``: counted as a dropped connection even if it went out."""
-        if not client.number:
-            self.selector.unregister(client.conn)
-        del self.clients[client.conn.fileno()]
-        self._send_and_close(client.conn, reply, dropped)
+    def _send(self, conn: socket.socket, data: bytes) -> bool:
+        return send_now(conn, data)               # one non-blocking send: a reply it cannot take is dropped
 
-    def _drop(self, client: _Client) -> None:
-        self.selector.unregister(client.conn)
-        del self.clients[client.conn.fileno()]
-        client.conn.close()
-        self.dropped += 1
-
-    def _send_and_close(self, conn: socket.socket, reply: dict, dropped: bool = False) -> None:
-        """One non-blocking send of ``reply``, then close; counted (a reply it cannot take: dropped)."""
-        with conn:
-            sent = send_now(conn, encode(reply))
-        self.tally(reply, sent, dropped)
+    def _watched(self, client: _Client) -> bool:
+        return not client.number                  # a posted command's client waits for the loop, unwatched
 
 
 def encode(reply: dict) -> bytes:

@@ -63,14 +63,13 @@ from rtctl.model.errors import RtctlError
 from rtctl.model.schema import build, printable
 from rtctl.runtime.commands import (
     MAX_REQUEST,
-    ReplyTally,
+    LineServer,
     next_request,
     no_constant,
     no_duplicates,
     peer_credentials,
     shown,
 )
-from rtctl.runtime.jsonfile import json_safe
 from rtctl.runtime.unixsocket import ListeningSocket, check_timeout, connect, read_line
 
 READ_DEADLINE = 1.0         # s from accept to a complete request line
@@ -142,11 +141,6 @@ def refusal(error: str) -> dict:
     return {"ok": False, "error": error}
 
 
-def encode(reply: dict) -> bytes:
-    """A reply as sent: strict JSON (NaN as null) on one line."""
-    return json.dumps(json_safe(reply), allow_nan=False).encode() + b"\n"
-
-
 def peer_allowed(uid: int) -> bool:
     """Root or this process's own user: a fault injected is a command to the drives."""
     return uid == 0 or uid == os.geteuid()
@@ -160,7 +154,7 @@ class _Client:
     buf: bytearray = field(default_factory=bytearray)
 
 
-class ControlServer(ReplyTally):
+class ControlServer(LineServer):
     """The control socket at ``path`` for ``emulator`` (module docstring), served by a thread of its own
     between :meth:`start` and :meth:`close`; ``log(line)`` gets what ends the thread early.  Raises
     ConfigError if the socket cannot be made at ``path``."""
@@ -277,27 +271,14 @@ class ControlServer(ReplyTally):
             return refusal(f"the emulator could not answer ({type(exc).__name__}: {printable(str(exc))[:200]})")
 
     # -- replies ------------------------------------------------------------------------
-    def _finish(self, client: _Client, reply: dict, dropped: bool = False) -> None:
-        self.selector.unregister(client.conn)
-        del self.clients[client.conn.fileno()]
-        self._reply_and_close(client.conn, reply, dropped)
-
-    def _drop(self, client: _Client) -> None:
-        self.selector.unregister(client.conn)
-        del self.clients[client.conn.fileno()]
-        client.conn.close()
-        self.dropped += 1
-
-    def _reply_and_close(self, conn: socket.socket, reply: dict, dropped: bool = False) -> None:
-        """Send ``reply`` (within :data:`SEND_DEADLINE`), then close; counted."""
-        with conn:
-            try:
-                conn.settimeout(SEND_DEADLINE)
-                conn.sendall(encode(reply), socket.MSG_NOSIGNAL)
-                sent = True
-            except OSError:
-                sent = False
-        self.tally(reply, sent, dropped)
+    def _send(self, conn: socket.socket, data: bytes) -> bool:
+        """Within :data:`SEND_DEADLINE` (a record is tens of kB)."""
+        try:
+            conn.settimeout(SEND_DEADLINE)
+            conn.sendall(data, socket.MSG_NOSIGNAL)
+            return True
+        except OSError:
+            return False
 
 
 # ====================================================================== the client's side
