@@ -62,14 +62,18 @@ def plot_recording(rec, out_dir) -> list[Path]:
     view = _View(rec)
     makers = {"position": _position, "error": _error, "torque": _torque, "timing": _timing, "dnbs": _dnbs,
               "state": _state}
+    return save_figures(out, TITLES, lambda name: makers[name](view, figure_class))
+
+
+def save_figures(out: Path, names, draw) -> list[Path]:
+    """``draw(name)`` for each of ``names``, saved as ``out/NAME.png``; a figure with nothing to draw (None) is
+    left out.  The files written, in ``names``' order (rtctl plot's and rtctl soak's report's)."""
     written = []
-    for name in TITLES:
-        fig = makers[name](view, figure_class)
-        if fig is None:
-            continue
-        path = out / f"{name}.png"
-        fig.savefig(path, dpi=100)
-        written.append(path)
+    for name in names:
+        fig = draw(name)
+        if fig is not None:
+            written.append(out / f"{name}.png")
+            fig.savefig(written[-1], dpi=100)
     return written
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.runtime.jsonfile import write_json
+from rtctl.tools.plot import save_figures
 from rtctl.tools.report import to_markdown
 from rtctl.tools.soak.invariants import GROWTH, growth_figures
 
@@ -218,15 +219,7 @@ def write_figures(result: dict, out: Path) -> list[Path]:
 
     makers = {"rms": _rms_figure, "latency": _latency_figure, "resources": _resources_figure,
               "events": _events_figure}
-    written = []
-    for name in FIGURES:
-        fig = makers[name](result, Figure)
-        if fig is None:
-            continue
-        path = out / f"{name}.png"
-        fig.savefig(path, dpi=100)
-        written.append(path)
-    return written
+    return save_figures(out, FIGURES, lambda name: makers[name](result, Figure))
 
 
 def window_times(result: dict) -> np.ndarray:

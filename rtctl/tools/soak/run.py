@@ -94,14 +94,16 @@ class Soak:
         for d in (self.state_dir, self.runtime_dir):
             d.mkdir(mode=0o750, parents=True, exist_ok=True)
         self.run_file = str((base / campaign.run).resolve())
-        port = _private_port(self.run_file, list(campaign.overrides))
+        # the run as the campaign has it; what the soak adds below (a port, the retention) changes none of
+        # what is read from it here
+        cfg = load_run(self.run_file, list(campaign.overrides))
+        self.bus = dict(getattr(cfg.driver.params, "bus", {}))
+        port = _private_port(self.run_file, self.bus, list(campaign.overrides))
         self.own_port = bool(port)          # a free port picked here: nobody else is on that bus
         # every segment's recording is read at the end: the run file's retention (keep: 40 in the soak's files,
         # for a robot PC) would delete the first ones of a long soak before then
         keep = [] if any(o.startswith("telemetry.keep=") for o in campaign.overrides) else ["telemetry.keep=0"]
         self.overrides = list(campaign.overrides) + port + keep
-        cfg = load_run(self.run_file, self.overrides)
-        self.bus = dict(getattr(cfg.driver.params, "bus", {}))
         self.period = cfg.loop.period
         self.chunk_rows = cfg.telemetry.chunk_rows
         self.status_path = os.path.expandvars(cfg.status.socket.replace("$RUNTIME_DIRECTORY", str(self.runtime_dir)))
@@ -479,10 +481,8 @@ def _sets(overrides: list[str]) -> list[str]:
     return [a for o in overrides for a in ("--set", o)]
 
 
-def _private_port(run_file: str, overrides: list[str]) -> list[str]:
-    """On udp_multicast, a free port of this soak's own for the bus (unless the campaign sets one)."""
-    cfg = load_run(run_file, overrides)
-    bus = cfg.driver.params.bus if hasattr(cfg.driver.params, "bus") else {}
+def _private_port(run_file: str, bus: dict, overrides: list[str]) -> list[str]:
+    """On udp_multicast, a free port of this soak's own for ``bus`` (unless the campaign sets one)."""
     if bus.get("interface") != "udp_multicast" or any(o.startswith("driver.bus.port=") for o in overrides):
         return []
     channel = str(bus.get("channel", ""))
