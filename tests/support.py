@@ -125,3 +125,28 @@ def run_on_a_terminal(args: list[str], stdout_too: bool = False, timeout: float 
         seen += chunk
     os.close(primary)
     return proc.wait(timeout=timeout), seen
+
+
+def as_another_user(uid: int, gid: int, groups: list[int], work) -> bytes:
+    """What ``work()`` returns (bytes) when a process of ``uid``, ``gid`` and supplementary ``groups`` runs
+    it: a child forked here drops to them, runs it and writes its bytes to a pipe (``work`` must use
+    sockets and os calls only: the child ends with _exit)."""
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            os.close(read_end)
+            os.setgroups(groups)
+            os.setgid(gid)
+            os.setuid(uid)
+            os.write(write_end, work())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write_end)
+    with os.fdopen(read_end, "rb") as f:
+        out = f.read()
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    return out

@@ -42,7 +42,7 @@ from rtctl.runtime.supervisor import Supervisor
 from rtctl.runtime.timing import TickTiming
 from rtctl.runtime.watchdogs import Fault
 
-from support import CONFIG, RTCTL, arm_a_robot, wait_for
+from support import CONFIG, RTCTL, arm_a_robot, as_another_user, wait_for
 
 DEADLINE = 60.0              # s: the longest any command or wait may take before the test fails
 PERIOD = 0.0025
@@ -249,36 +249,20 @@ def open_folder():
 
 
 def as_peer(path: Path, uid: int, gid: int, groups: list[int]) -> dict:
-    """What a process of ``uid``, ``gid`` and supplementary ``groups`` gets for a hold: a child
-    forked here drops to them, connects, and writes the reply (or its error) to a pipe."""
-    read_end, write_end = os.pipe()
-    pid = os.fork()
-    if pid == 0:                                   # the child: sockets and os calls only, then _exit
-        code = 1
+    """What a process of ``uid``, ``gid`` and supplementary ``groups`` gets for a hold: the reply, or its
+    error."""
+    def hold() -> bytes:
         try:
-            os.close(read_end)
-            os.setgroups(groups)
-            os.setgid(gid)
-            os.setuid(uid)
-            try:
-                with connect(path) as s:
-                    try:
-                        s.sendall(b'{"command": "hold"}\n')
-                    except (BrokenPipeError, ConnectionResetError):
-                        pass                       # refused at accept: the refusal is there to read
-                    out = read_reply(s)
-            except OSError as exc:
-                out = json.dumps({"error": str(exc)}).encode()
-            os.write(write_end, out)
-            code = 0
-        finally:
-            os._exit(code)
-    os.close(write_end)
-    with os.fdopen(read_end, "rb") as f:
-        out = f.read()
-    _, status = os.waitpid(pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0
-    return json.loads(out)
+            with connect(path) as s:
+                try:
+                    s.sendall(b'{"command": "hold"}\n')
+                except (BrokenPipeError, ConnectionResetError):
+                    pass                           # refused at accept: the refusal is there to read
+                return read_reply(s)
+        except OSError as exc:
+            return json.dumps({"error": str(exc)}).encode()
+
+    return json.loads(as_another_user(uid, gid, groups, hold))
 
 
 def served_in(folder: Path) -> Rig:

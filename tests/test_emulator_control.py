@@ -36,7 +36,7 @@ from rtctl.runtime.config import load_run
 from rtctl.tools.emulate import build_emulator
 from rtctl.tools.emulator_control import ControlServer, ask
 
-from support import CONFIG, LOCAL_GROUP, REPO, RTCTL, wait_for
+from support import CONFIG, LOCAL_GROUP, REPO, RTCTL, as_another_user, wait_for
 from test_can_servo import can_run, enabled_drives
 
 CAN_UDP = CONFIG / "can_udp.yaml"
@@ -358,27 +358,8 @@ def test_a_client_that_sends_no_complete_line_is_refused_and_dropped(folder):
 
 
 def as_user(path: Path, uid: int, data: bytes) -> dict:
-    """What a process of ``uid`` (and group) gets for ``data``: a child forked here drops to them, connects,
-    and writes the reply to a pipe (sockets and os calls only, then _exit)."""
-    read_end, write_end = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        code = 1
-        try:
-            os.close(read_end)
-            os.setgroups([])
-            os.setgid(uid)
-            os.setuid(uid)
-            os.write(write_end, exchange(path, data))
-            code = 0
-        finally:
-            os._exit(code)
-    os.close(write_end)
-    with os.fdopen(read_end, "rb") as f:
-        out = f.read()
-    _, status = os.waitpid(pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0
-    return json.loads(out)
+    """What a process of ``uid`` (and group) gets for ``data``."""
+    return json.loads(as_another_user(uid, uid, [], lambda: exchange(path, data)))
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="connecting as another user needs root")
